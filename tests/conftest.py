@@ -1,0 +1,13 @@
+import os
+
+# MuJoCo renders in software through EGL on machines without a display.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _seed_and_threads():
+    torch.manual_seed(42)
+    yield
