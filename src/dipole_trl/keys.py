@@ -98,6 +98,7 @@ def validate_entry(
     dtype: torch.dtype | Sequence[torch.dtype] | None = None,
     trailing: Sequence[int | None] = (),
     batch_shape: torch.Size | None = None,
+    layout: str | None = None,
 ) -> torch.Size:
     """Checks one entry of a tensordict and returns its shape.
 
@@ -110,6 +111,8 @@ def validate_entry(
         trailing: the expected trailing dimensions; ``None`` accepts any size there.
         batch_shape: the expected leading dimensions; defaults to
             ``tensordict.batch_size``.
+        layout: the entry's layout in shape letters (``"[*B, To, 3, H, W]"``), quoted
+            in the error message.
 
     Raises:
         KeyError: the key is missing (the message lists the keys that are present).
@@ -133,7 +136,8 @@ def validate_entry(
     if not ok:
         raise ValueError(
             f"key {_fmt(key)}: got shape {list(shape)}, expected {expected} "
-            f"(batch {list(batch_shape)} then {len(trailing)} data dimensions)"
+            f"(batch {list(batch_shape)} then {len(trailing)} data dimensions"
+            + (f", layout {layout})" if layout else ")")
         )
     if dtype is None:
         if not value.dtype.is_floating_point:

@@ -1,0 +1,109 @@
+"""Training helpers with the paper's settings (Table S1): EMA, AdamW, cosine warmup.
+
+* EMA of the whole policy with decay ``min(1 - (1 + step) ** -0.75, 0.9999)``
+  (Diffusion Policy's ``EMAModel`` with power 0.75); the EMA copy is the one evaluated.
+* AdamW, lr 1e-4, betas (0.95, 0.999), weight decay 1e-6.
+* Cosine learning-rate schedule with 500 linear warmup steps, to zero at the last step.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+from torch import nn
+
+__all__ = ["EMA", "ema_decay", "make_optimizer", "make_lr_scheduler"]
+
+
+def ema_decay(step: int, *, power: float = 0.75, max_decay: float = 0.9999) -> float:
+    """``min(1 - (1 + step) ** -power, max_decay)``: 0 at step 0, then rising to the cap."""
+    return min(1.0 - (1.0 + step) ** -power, max_decay)
+
+
+class EMA(nn.Module):
+    """An exponential moving average of a module's parameters and floating buffers.
+
+    ``ema.module`` is a frozen deep copy in eval mode; its buffers (normalization
+    statistics) are copied from the model at each update.
+
+    Args:
+        model: the module to track.
+
+    Keyword Args:
+        power: decay power (0.75).
+        max_decay: decay cap (0.9999).
+
+    Attributes:
+        step: number of updates done; the next one uses ``ema_decay(step)``.
+
+    Examples:
+        >>> import torch
+        >>> net = torch.nn.Linear(2, 2)
+        >>> ema = EMA(net)
+        >>> with torch.no_grad():
+        ...     _ = net.weight.add_(1.0)
+        >>> ema.update(net)  # first update: decay 0, the EMA equals the model
+        >>> torch.equal(ema.module.weight, net.weight)
+        True
+    """
+
+    def __init__(self, model: nn.Module, *, power: float = 0.75, max_decay: float = 0.9999) -> None:
+        super().__init__()
+        self.module = copy.deepcopy(model).eval().requires_grad_(False)
+        self.power = power
+        self.max_decay = max_decay
+        self.step = 0
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        decay = ema_decay(self.step, power=self.power, max_decay=self.max_decay)
+        ema_params = list(self.module.parameters())
+        params = [p.detach() for p in model.parameters()]
+        if len(ema_params) != len(params):
+            raise ValueError(f"EMA.update: model has {len(params)} parameters, the EMA copy {len(ema_params)}")
+        torch._foreach_lerp_(ema_params, params, 1.0 - decay)
+        # Buffers are statistics (normalizers, the noise schedule), not learned: copy them.
+        for ema_buf, buf in zip(self.module.buffers(), model.buffers()):
+            ema_buf.copy_(buf)
+        self.step += 1
+
+    def get_extra_state(self) -> dict:
+        return {"step": self.step}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.step = int(state["step"])
+
+    def forward(self, *args, **kwargs):
+        return self.module(*args, **kwargs)
+
+
+def make_optimizer(
+    model: nn.Module,
+    *,
+    lr: float = 1e-4,
+    betas: tuple[float, float] = (0.95, 0.999),
+    weight_decay: float = 1e-6,
+) -> torch.optim.AdamW:
+    """AdamW over all trainable parameters with the paper's settings."""
+    return torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad], lr=lr, betas=betas, weight_decay=weight_decay
+    )
+
+
+def make_lr_scheduler(
+    optimizer: torch.optim.Optimizer, *, num_training_steps: int, num_warmup_steps: int = 500
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warmup over ``num_warmup_steps``, then a half cosine to 0 at ``num_training_steps``.
+
+    The schedule of ``diffusers.get_cosine_schedule_with_warmup`` that Diffusion Policy uses.
+    """
+
+    def factor(step: int) -> float:
+        if step < num_warmup_steps:
+            return step / max(1, num_warmup_steps)
+        progress = (step - num_warmup_steps) / max(1, num_training_steps - num_warmup_steps)
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
