@@ -1,0 +1,25 @@
+"""TorchRL transforms of dipole_trl: depth -> point cloud, image resize and random crop.
+
+* :func:`depth_to_point_cloud` / :class:`DepthToPointCloud`: back-project a depth frame
+  to world-frame points, crop them to the workspace, farthest-point-sample ``N`` of them.
+* :func:`farthest_point_sampling`: FPS with the ``fpsample`` (CPU) or torch backend.
+* :class:`ImageResize`, :class:`RandomCrop`: uint8 images resized to the policy's
+  resolution, and Diffusion Policy's train-time random crop (centre crop in eval).
+"""
+
+from dipole_trl.transforms.fps import farthest_point_sampling, fps_coverage
+from dipole_trl.transforms.point_cloud import (
+    DepthToPointCloud,
+    PointCloudSample,
+    back_project,
+    depth_to_point_cloud,
+)
+
+__all__ = [
+    "DepthToPointCloud",
+    "PointCloudSample",
+    "back_project",
+    "depth_to_point_cloud",
+    "farthest_point_sampling",
+    "fps_coverage",
+]
