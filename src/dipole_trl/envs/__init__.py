@@ -1,0 +1,27 @@
+"""A MuJoCo tabletop benchmark after the DIPOLE paper: six tasks, levels L0-L2, IID / OOD.
+
+* :func:`make_env` -- a task as a TorchRL env with RGB-D, camera parameters, proprio and
+  the point cloud (``DepthToPointCloud``); ``success`` in the done spec.
+* :data:`TASKS` -- task name -> env class; :data:`LEVELS`, :data:`SPLITS`, :data:`VARIANTS`.
+* Gymnasium ids ``dipole_trl/<Task>-<Level>-<Split>-v0`` (see :mod:`dipole_trl.envs.gym`).
+
+Commands: ``python -m dipole_trl.envs.generate`` (demonstrations),
+``python -m dipole_trl.envs.benchmark`` (expert and blind-replay table),
+``python -m dipole_trl.envs.picture`` (the image grid of docs/benchmark.md).
+"""
+
+from dipole_trl.envs.base import EXPERT_ACTION_KEY, VARIANTS, TabletopEnv
+from dipole_trl.envs.make import TASKS, make_base_env, make_env, task_class
+from dipole_trl.envs.randomization import LEVELS, SPLITS
+
+__all__ = [
+    "EXPERT_ACTION_KEY",
+    "LEVELS",
+    "SPLITS",
+    "TASKS",
+    "VARIANTS",
+    "TabletopEnv",
+    "make_base_env",
+    "make_env",
+    "task_class",
+]

@@ -1,0 +1,1 @@
+"""The six tasks, one file per task or task family."""

@@ -1,0 +1,270 @@
+"""Tests of the tabletop benchmark: levels, splits, observations, specs, experts."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+from dipole_trl.envs import LEVELS, SPLITS, TASKS, make_base_env, make_env
+from dipole_trl.envs.randomization import (
+    APPEARANCE_POOLS,
+    CAMERA_POOLS,
+    TABLE_YAW_POOL,
+    CellPool,
+    Pool,
+)
+from dipole_trl.envs.scene import TABLE_HEIGHT
+from dipole_trl.keys import (
+    DEPTH_KEY,
+    EXTRINSICS_KEY,
+    INTRINSICS_KEY,
+    POINT_CLOUD_KEY,
+    PROPRIO_KEY,
+    RGB_KEY,
+)
+from dipole_trl.transforms import back_project
+
+ALL_TASKS = sorted(TASKS)
+
+
+def _make_base(task="close_box", level="L0", split="iid", **kwargs):
+    kwargs.setdefault("image_size", 64)
+    return make_base_env(task, level, split, **kwargs)
+
+
+def _scene_state(env):
+    """What each level may change: appearance, table pose, camera."""
+    m = env.model
+    appearance = np.concatenate(
+        [m.geom_rgba.ravel(), m.mat_rgba.ravel(), m.geom_matid.astype(float)]
+    )
+    table = m.body_quat[env.body_id("table")].copy()
+    cam = np.concatenate([m.cam_pos.ravel(), m.cam_quat.ravel(), m.cam_fovy.ravel()])
+    return appearance, table, cam
+
+
+# ---------------------------------------------------------------------- names and errors
+@pytest.mark.parametrize(
+    "kwargs, listed",
+    [
+        ({"task": "open_box"}, "close_box"),
+        ({"task": "close_box", "level": "L3"}, "L2"),
+        ({"task": "close_box", "split": "test"}, "ood"),
+        ({"task": "close_box", "variant": "teapot"}, "unseen_region"),
+    ],
+)
+def test_unknown_names_list_the_valid_ones(kwargs, listed):
+    with pytest.raises(ValueError, match=listed):
+        make_env(**kwargs, image_size=32, num_points=16)
+
+
+def test_tasks_are_registered():
+    assert {"close_box", "stack_cube"} <= set(TASKS)
+
+
+# ---------------------------------------------------------------------- pools
+def _all_pools():
+    pools = [*APPEARANCE_POOLS.values(), *CAMERA_POOLS.values(), TABLE_YAW_POOL]
+    pools += [cls.PLACEMENT for cls in TASKS.values()]
+    return pools
+
+
+@pytest.mark.parametrize("pool", _all_pools(), ids=lambda p: p.name)
+def test_iid_and_ood_pools_are_disjoint_and_cover(pool):
+    if isinstance(pool, Pool):
+        iid, ood = set(pool.values_for("iid")), set(pool.values_for("ood"))
+        assert iid and ood and not iid & ood
+        assert iid | ood == set(pool.values)
+    else:
+        iid, ood = set(pool.cells_for("iid")), set(pool.cells_for("ood"))
+        assert iid and ood and not iid & ood
+        assert len(iid | ood) == math.prod(pool.bins)
+        rng = np.random.default_rng(0)
+        for split in SPLITS:
+            assert all(pool.split_of(pool.sample(rng, split)) == split for _ in range(50))
+
+
+def test_cell_pool_ood_values_lie_in_held_out_cells():
+    pool = CellPool("t", low=(0.0,), high=(1.0,), bins=(8,))
+    rng = np.random.default_rng(1)
+    ood = np.array([pool.sample(rng, "ood")[0] for _ in range(200)])
+    assert np.all(((ood * 8).astype(int) % 4) == 3)
+
+
+# ---------------------------------------------------------------------- levels
+@pytest.mark.parametrize("level", LEVELS)
+def test_each_level_changes_what_it_claims_and_nothing_else(level):
+    env = _make_base("stack_cube", level, render=False, seed=0)
+    states, placements = [], []
+    for _ in range(4):
+        env.reset_state()
+        states.append(_scene_state(env))
+        placements.append(env.body_pose_table("red_cube")[0][:2].copy())
+    changed = [any(not np.allclose(s[i], states[0][i]) for s in states[1:]) for i in range(3)]
+    expect = {"L0": [False, False, False], "L1": [True, True, False], "L2": [True, True, True]}[
+        level
+    ]
+    assert changed == expect
+    # placement is random at every level
+    assert not np.allclose(placements[0], placements[1])
+
+
+def test_l2_changes_rendered_extrinsics_and_l1_does_not():
+    for level, differs in (("L1", False), ("L2", True)):
+        env = _make_base("close_box", level, image_size=32, seed=0)
+        first = env.reset()[EXTRINSICS_KEY]
+        others = [env.reset()[EXTRINSICS_KEY] for _ in range(3)]
+        assert any(not torch.allclose(first, o) for o in others) == differs
+        env.close()
+
+
+def test_ood_episodes_draw_only_held_out_values():
+    env = _make_base("stack_cube", "L2", "ood", render=False, seed=3)
+    held_yaws = TABLE_YAW_POOL.values_for("ood")
+    for _ in range(5):
+        env.reset_state()
+        assert any(abs(env.table_yaw - y) < 1e-9 for y in held_yaws)
+        assert env.camera_pose.azimuth in CAMERA_POOLS["azimuth"].values_for("ood")
+        assert env.camera_pose.fovy in CAMERA_POOLS["fovy"].values_for("ood")
+        for surface, (_, tint) in env.appearance.surfaces.items():
+            assert tint in APPEARANCE_POOLS[f"{surface}_tint"].values_for("ood")
+        (x, y, _), yaw = env.body_pose_table("red_cube")
+        assert env.PLACEMENT.split_of((x, y, yaw)) == "ood"
+    iid = _make_base("stack_cube", "L2", "iid", render=False, seed=3)
+    for _ in range(5):
+        iid.reset_state()
+        assert all(abs(iid.table_yaw - y) > 1e-9 for y in held_yaws)
+
+
+# ---------------------------------------------------------------------- reset states
+@pytest.mark.parametrize("task", ALL_TASKS)
+def test_reset_states_have_no_interpenetration(task):
+    for level in LEVELS:
+        env = _make_base(task, level, "iid" if level != "L1" else "ood", render=False, seed=11)
+        for _ in range(4):
+            env.reset_state()
+            assert env.penetrations(tol=0.001) == []
+            # the gripper starts free of every contact
+            hand_geoms = {env.geom_id(n) for n in ("palm", "wrist", "finger_left", "finger_right")}
+            assert not env.touching(hand_geoms)
+
+
+def test_same_seed_gives_the_same_first_frame():
+    a = make_env("stack_cube", "L2", image_size=48, num_points=128, seed=5).reset()
+    b = make_env("stack_cube", "L2", image_size=48, num_points=128, seed=5).reset()
+    c = make_env("stack_cube", "L2", image_size=48, num_points=128, seed=6).reset()
+    assert torch.equal(a[RGB_KEY], b[RGB_KEY]) and torch.equal(a[DEPTH_KEY], b[DEPTH_KEY])
+    assert torch.equal(a[POINT_CLOUD_KEY], b[POINT_CLOUD_KEY])
+    assert not torch.equal(a[RGB_KEY], c[RGB_KEY])
+
+
+# ---------------------------------------------------------------------- observations
+def test_observation_shapes_and_dtypes():
+    td = make_env("close_box", image_size=40, num_points=64, seed=0).reset()
+    assert td[RGB_KEY].shape == (3, 40, 40) and td[RGB_KEY].dtype == torch.uint8
+    assert td[DEPTH_KEY].shape == (40, 40) and td[DEPTH_KEY].dtype == torch.float32
+    assert td[INTRINSICS_KEY].shape == (3, 3) and td[EXTRINSICS_KEY].shape == (4, 4)
+    assert td[PROPRIO_KEY].shape == (9,) and td[POINT_CLOUD_KEY].shape == (64, 3)
+    assert "success" in make_env("close_box", image_size=32, num_points=16).done_keys
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_back_projected_table_surface_is_at_the_table_height(level):
+    env = _make_base("close_box", level, "ood", image_size=64, seed=2)
+    seg = mujoco.Renderer(env.model, 64, 64)
+    seg.enable_segmentation_rendering()
+    table = env.geom_id("table_top")
+    for _ in range(2):
+        td = env.reset()
+        seg.update_scene(env.data, camera="front")
+        ids = seg.render()
+        mask = torch.from_numpy(
+            (ids[..., 0] == table) & (ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+        )
+        assert mask.sum() > 200
+        points = back_project(td[DEPTH_KEY], td[INTRINSICS_KEY], td[EXTRINSICS_KEY])[mask]
+        # depth at silhouette edges mixes two surfaces: judge by the median and the bulk
+        err = (points[:, 2] - TABLE_HEIGHT).abs()
+        assert err.median() < 1e-3 and (err < 5e-3).float().mean() > 0.97
+    seg.close()
+    env.close()
+
+
+def test_point_cloud_lies_in_the_workspace():
+    env = make_env("stack_cube", "L2", image_size=64, num_points=256, seed=1)
+    low, high = (torch.tensor(b) for b in env.base_env.WORKSPACE)
+    pc = env.reset()[POINT_CLOUD_KEY]
+    assert torch.all(pc >= low - 1e-5) and torch.all(pc <= high + 1e-5)
+    assert (pc[:, 2] > TABLE_HEIGHT + 0.01).any()  # objects stand above the table
+
+
+def test_gripper_tracks_the_absolute_action():
+    env = _make_base("stack_cube", render=False, seed=0)
+    env.reset_state()
+    target = env.table_to_world((0.1, 0.05, 0.2))
+    yaw = 0.5
+    action = np.concatenate([target, [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)], [0.02, 0.02]])
+    for _ in range(15):
+        env.step_state(action)
+    proprio = env.proprio()
+    assert np.linalg.norm(proprio[:3] - target) < 0.01
+    assert abs(abs(np.dot(proprio[3:7], action[3:7])) - 1) < 1e-3
+    assert np.allclose(proprio[7:], 0.02, atol=2e-3)
+
+
+# ---------------------------------------------------------------------- specs, batching
+def test_check_env_specs_single_and_serial():
+    check_env_specs(make_env("close_box", "L1", image_size=32, num_points=64, seed=0))
+    factory = functools.partial(make_env, "stack_cube", "L2", "ood", image_size=32, num_points=64)
+    serial = SerialEnv(2, factory)
+    serial.set_seed(0)
+    check_env_specs(serial)
+    serial.close()
+
+
+def test_check_env_specs_parallel():
+    factory = functools.partial(make_env, "close_box", "L0", image_size=32, num_points=64)
+    env = ParallelEnv(2, factory)
+    try:
+        env.set_seed(0)
+        check_env_specs(env)
+        rollout = env.rollout(3)
+        assert rollout[POINT_CLOUD_KEY].shape == (2, 3, 64, 3)
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------- experts
+def _run_expert(env) -> bool:
+    env.reset_state()
+    for _ in range(env.MAX_STEPS):
+        success, truncated = env.step_state(env.expert_action())
+        if success or truncated:
+            return success
+    return False
+
+
+@pytest.mark.parametrize("task", ALL_TASKS)
+def test_expert_succeeds_on_a_seeded_subset(task):
+    for level, split in (("L0", "iid"), ("L1", "ood"), ("L2", "iid")):
+        env = _make_base(task, level, split, render=False, expert=True, seed=123)
+        assert all(_run_expert(env) for _ in range(2)), (task, level, split)
+
+
+def test_expert_action_through_torchrl_rollout_succeeds():
+    env = make_env("close_box", image_size=32, num_points=32, seed=4, expert=True)
+
+    def policy(td):
+        td["action"] = td["expert_action"]
+        return td
+
+    rollout = env.rollout(env.base_env.MAX_STEPS, policy)
+    assert rollout["next", "success"][-1].item()
+    assert rollout["next", "done"][-1].item()
