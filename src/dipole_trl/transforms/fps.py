@@ -122,7 +122,8 @@ def farthest_point_sampling(
         if num_samples == n:
             # fpsample needs strictly fewer samples than points; order by exact FPS.
             return _fps_torch(points.detach().float(), num_samples, start)
-        out = _fpsample.bucket_fps_kdline_sampling(arr, num_samples, h=_KDTREE_HEIGHT, start_idx=start)
+        h = max(1, min(_KDTREE_HEIGHT, n.bit_length() - 1))  # fpsample needs 2**h <= n
+        out = _fpsample.bucket_fps_kdline_sampling(arr, num_samples, h=h, start_idx=start)
         return torch.from_numpy(out.astype(np.int64)).to(points.device)
     if backend == "torch":
         return _fps_torch(points.detach(), num_samples, start)

@@ -1,0 +1,57 @@
+"""Demonstration datasets: on-disk TorchRL replay buffers of whole episodes.
+
+Writing (one process; appends are atomic, a restarted writer resumes)::
+
+    DemonstrationWriter(root: str | os.PathLike, *, metadata: dict | None = None,
+                        capacity: int = 100_000,
+                        stats_keys=(ACTION_KEY, PROPRIO_KEY, POINT_CLOUD_KEY))
+        .num_episodes -> int                 episodes committed (resume from here)
+        .num_steps -> int
+        .add_episode(episode: TensorDict, *, info: dict | None = None) -> int
+                 episode: batch_size [L], per-step entries RGB_KEY uint8 [L, 3, H, W],
+                 DEPTH_KEY [L, H, W], INTRINSICS_KEY [L, 3, 3], EXTRINSICS_KEY [L, 4, 4],
+                 POINT_CLOUD_KEY [L, N, 3], PROPRIO_KEY [L, Dp], ACTION_KEY [L, Da]
+                 (only ACTION_KEY is required; extra entries are kept; "next" is dropped)
+        .close() / context manager
+
+Reading (any number of processes; the memmap files are mapped, not copied)::
+
+    load_demonstrations(root, *, horizon: int, n_obs_steps: int = 1,
+                        n_action_steps: int | None = None,
+                        split: "all" | "train" | "val" = "all", val_ratio: float = 0.0,
+                        split_seed: int = 0, batch_size=None, prefetch=None, seed=None,
+                        transform=None, obs_keys=None, with_replacement=False) -> DemonstrationBuffer
+    DemonstrationBuffer (a TensorDictReplayBuffer)
+        .sample() -> TensorDict [B]: obs keys [B, To, ...], ACTION_KEY [B, T, Da],
+                     ACTION_PAD_KEY bool [B, T], "index" [B, T]
+        .normalizer_stats(*, recompute=False) -> {key: {"min": Tensor, "max": Tensor}}
+        .episode(i) -> TensorDict [L]; .metadata; .num_episodes; .episodes
+
+Importing Diffusion Policy / DP3 zarr stores::
+
+    import_zarr(src, dst, *, progress=True, ...) -> DemonstrationBuffer-ready directory
+    python -m dipole_trl.data.import_zarr SRC DST
+
+``docs/data.md`` describes the directory layout, the metadata schema and the padding.
+"""
+
+from dipole_trl.data.buffer import (
+    DemonstrationBuffer,
+    WindowSampler,
+    WindowStorage,
+    load_demonstrations,
+    split_episodes,
+)
+from dipole_trl.data.metadata import SCHEMA_VERSION, read_metadata
+from dipole_trl.data.writer import DemonstrationWriter
+
+__all__ = [
+    "DemonstrationBuffer",
+    "DemonstrationWriter",
+    "SCHEMA_VERSION",
+    "WindowSampler",
+    "WindowStorage",
+    "load_demonstrations",
+    "read_metadata",
+    "split_episodes",
+]

@@ -1,0 +1,414 @@
+"""Reading demonstrations: a TorchRL replay buffer of Diffusion Policy windows.
+
+Timing of one sample (``n_obs_steps = To = 2``, ``horizon = T = 8``, current step ``t``)::
+
+    step       t-1   t    t+1  t+2  t+3  t+4  t+5  t+6
+    obs        [o    o]                                   -> [B, To, ...]
+    action     [a    a    a    a    a    a    a    a]     -> [B, T, Da]
+    executed         [a    a    a    a]                   (n_action_steps = Ta = 4)
+
+Windows never cross an episode. Window starts run from ``-(To - 1)`` to
+``L - T + pad_after`` (``pad_after = Ta - 1``; Diffusion Policy's ``SequenceSampler``
+with ``pad_before = To - 1``, ``pad_after = Ta - 1``): a slot before the first step
+repeats the first frame, a slot after the last step repeats the last frame, and
+``ACTION_PAD_KEY`` (bool ``[B, T]``) is True on those slots.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
+from torchrl.envs.transforms import Transform
+
+from dipole_trl.data.metadata import STORAGE_DIR, name_key, read_metadata
+from dipole_trl.keys import ACTION_KEY, ACTION_PAD_KEY, OBS_KEY
+
+__all__ = ["WindowSampler", "WindowStorage", "DemonstrationBuffer", "load_demonstrations", "split_episodes"]
+
+
+def split_episodes(num_episodes: int, val_ratio: float, seed: int = 0) -> tuple[list[int], list[int]]:
+    """Splits episode ids into train and validation ids (Diffusion Policy's ``get_val_mask``).
+
+    ``round(num_episodes * val_ratio)`` episodes, at least 1 when ``val_ratio > 0`` and at
+    most ``num_episodes - 1``, are drawn for validation with ``seed``.
+
+    Examples:
+        >>> split_episodes(10, 0.2, seed=0)
+        ([0, 1, 2, 3, 4, 5, 8, 9], [6, 7])
+    """
+    if not 0.0 <= val_ratio < 1.0:
+        raise ValueError(f"val_ratio: got {val_ratio}, expected 0 <= val_ratio < 1")
+    ids = list(range(num_episodes))
+    if val_ratio == 0.0 or num_episodes < 2:
+        return ids, []
+    n_val = min(max(1, round(num_episodes * val_ratio)), num_episodes - 1)
+    val = sorted(np.random.default_rng(seed).choice(num_episodes, size=n_val, replace=False).tolist())
+    return [i for i in ids if i not in set(val)], val
+
+
+class WindowSampler(Sampler):
+    """Samples Diffusion Policy windows: ``[B, T]`` storage indices, clamped to episodes.
+
+    TorchRL's ``SliceSampler`` falls short here: it never pads before a window (Diffusion
+    Policy repeats the first frame for the ``To - 1`` history slots), ``span=int`` fails
+    on episodes of different lengths, and its ``_finalize_index`` reads whole rows, images
+    included, to find done flags (about half the throughput). This sampler precomputes
+    every window of the chosen episodes from ``episode_ends`` and clamps indices instead.
+
+    Args:
+        episode_ends: cumulative episode ends in the storage (``metadata["episode_ends"]``).
+
+    Keyword Args:
+        horizon: ``T``, steps per window.
+        n_obs_steps: ``To``; sets ``pad_before = To - 1``.
+        n_action_steps: ``Ta``; sets ``pad_after = Ta - 1`` (default ``T - To``, i.e. every
+            step of an episode is the current step of a window).
+        episodes: episode ids to sample from (default: all).
+        pad_key: info entry of the action pad mask (the replay buffer writes it into the
+            sample).
+        with_replacement: ``False`` walks a fresh random permutation of all windows per epoch
+            (like a shuffled DataLoader); ``True`` draws windows independently.
+        seed: seeds the sampler's generator.
+    """
+
+    def __init__(
+        self,
+        episode_ends: Sequence[int],
+        *,
+        horizon: int,
+        n_obs_steps: int = 1,
+        n_action_steps: int | None = None,
+        episodes: Sequence[int] | None = None,
+        pad_key: NestedKey = ACTION_PAD_KEY,
+        with_replacement: bool = False,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__()
+        if horizon < 1 or not 1 <= n_obs_steps <= horizon:
+            raise ValueError(
+                f"horizon / n_obs_steps: got {horizon} / {n_obs_steps}, expected 1 <= n_obs_steps <= horizon"
+            )
+        n_action_steps = horizon - n_obs_steps + 1 if n_action_steps is None else n_action_steps
+        if not 1 <= n_action_steps <= horizon - n_obs_steps + 1:
+            raise ValueError(
+                f"n_action_steps: got {n_action_steps}, expected 1..{horizon - n_obs_steps + 1} "
+                f"(horizon {horizon} - n_obs_steps {n_obs_steps} + 1)"
+            )
+        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
+        self.pad_before, self.pad_after = n_obs_steps - 1, n_action_steps - 1
+        self.pad_key = pad_key
+        self.with_replacement = with_replacement
+        ends = torch.as_tensor(list(episode_ends), dtype=torch.long)
+        starts = torch.cat([torch.zeros(1, dtype=torch.long), ends[:-1]])
+        episodes = list(range(len(ends))) if episodes is None else list(episodes)
+        ep_start, ep_len, offset = [], [], []
+        for e in episodes:
+            if not 0 <= e < len(ends):
+                raise IndexError(f"episodes: id {e} out of range, the dataset has {len(ends)} episodes")
+            length = int(ends[e] - starts[e])
+            first, last = -self.pad_before, length - horizon + self.pad_after
+            n = max(0, last - first + 1)
+            ep_start.append(torch.full((n,), int(starts[e])))
+            ep_len.append(torch.full((n,), length))
+            offset.append(torch.arange(first, first + n))
+        self.episodes = episodes
+        self._ep_start = torch.cat(ep_start) if ep_start else torch.zeros(0, dtype=torch.long)
+        self._ep_len = torch.cat(ep_len) if ep_len else torch.zeros(0, dtype=torch.long)
+        self._offset = torch.cat(offset) if offset else torch.zeros(0, dtype=torch.long)
+        self._arange = torch.arange(horizon)
+        self._generator = torch.Generator()
+        self._generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
+        self._perm = torch.zeros(0, dtype=torch.long)
+        self._cursor = 0
+
+    def __len__(self) -> int:
+        """Number of distinct windows."""
+        return int(self._offset.numel())
+
+    def window(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Storage indices ``[R, T]`` and pad mask ``[R, T]`` of window ids ``rows [R]``."""
+        rel = self._offset[rows, None] + self._arange
+        length = self._ep_len[rows, None]
+        pad = (rel < 0) | (rel >= length)
+        index = self._ep_start[rows, None] + torch.minimum(rel.clamp(min=0), length - 1)
+        return index, pad
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        if len(self) == 0:
+            raise RuntimeError(
+                f"WindowSampler: no window of horizon {self.horizon} fits the {len(self.episodes)} "
+                "selected episodes (too short or none)"
+            )
+        if self.with_replacement:
+            rows = torch.randint(len(self), (batch_size,), generator=self._generator)
+        else:
+            parts, need = [], batch_size
+            while need > 0:
+                if self._cursor >= self._perm.numel():
+                    self._perm = torch.randperm(len(self), generator=self._generator)
+                    self._cursor = 0
+                take = self._perm[self._cursor : self._cursor + need]
+                self._cursor += take.numel()
+                need -= take.numel()
+                parts.append(take)
+            rows = torch.cat(parts)
+        index, pad = self.window(rows)
+        return index, {self.pad_key: pad}
+
+    def _empty(self) -> None:
+        self._cursor = self._perm.numel()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"generator": self._generator.get_state(), "perm": self._perm, "cursor": self._cursor}
+
+    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
+        self._generator.set_state(state_dict["generator"])
+        self._perm, self._cursor = state_dict["perm"], int(state_dict["cursor"])
+
+    def dumps(self, path) -> None:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        torch.save(self.state_dict(), path / "sampler_state.pt")
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(Path(path) / "sampler_state.pt"))
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(windows={len(self)}, episodes={len(self.episodes)}, "
+            f"horizon={self.horizon}, n_obs_steps={self.n_obs_steps}, n_action_steps={self.n_action_steps})"
+        )
+
+
+class WindowStorage(LazyMemmapStorage):
+    """``LazyMemmapStorage`` that answers a ``[B, T]`` window index with only what is needed.
+
+    Observation keys are read at the first ``To`` columns (``[B, To, ...]``), chunk keys
+    (the action) at all ``T`` (``[B, T, ...]``); other keys are not read. A stock storage
+    would read every key at ``[B, T]``: with ``T = 16, To = 2`` eight times the image bytes.
+    Any other index (int, slice, 1-D) reads whole steps as usual.
+    """
+
+    def __init__(
+        self,
+        *args,
+        n_obs_steps: int = 1,
+        obs_keys: Sequence[NestedKey] = (),
+        chunk_keys: Sequence[NestedKey] = (ACTION_KEY,),
+        **kwargs,
+    ) -> None:
+        super().__init__(*args, **kwargs)
+        self.n_obs_steps = n_obs_steps
+        self.obs_keys = list(obs_keys)
+        self.chunk_keys = list(chunk_keys)
+
+    def get(self, index):
+        if isinstance(index, torch.Tensor) and index.ndim == 2:
+            store = self._storage
+            obs_index = index[:, : self.n_obs_steps]
+            out = {k: store.get(k)[obs_index] for k in self.obs_keys}
+            out.update({k: store.get(k)[index] for k in self.chunk_keys})
+            return TensorDict(out, [index.shape[0]])
+        return super().get(index)
+
+
+class DemonstrationBuffer(TensorDictReplayBuffer):
+    """A demonstration dataset directory as a TorchRL replay buffer of windows.
+
+    ``sample()`` returns a ``TensorDict`` ``[B]`` with the observation history of every
+    ``obs_keys`` entry ``[B, To, ...]``, the action chunk ``ACTION_KEY`` ``[B, T, Da]``,
+    the pad mask ``ACTION_PAD_KEY`` bool ``[B, T]`` and TorchRL's ``"index"`` ``[B, T]``
+    (module docstring: timing and padding). Indexing (``buffer[i]``) returns steps. The
+    memmap files are mapped, not copied, so every process opens the same bytes.
+
+    Args:
+        root: a dataset written by :class:`~dipole_trl.data.DemonstrationWriter` or
+            :func:`~dipole_trl.data.import_zarr`.
+
+    Keyword Args:
+        horizon, n_obs_steps, n_action_steps: window geometry (``T``, ``To``, ``Ta``).
+        episodes: ids of the episodes to sample (default all; see
+            :func:`load_demonstrations` for a train / validation split).
+        batch_size: default batch size of ``sample()`` (needed with ``prefetch``).
+        prefetch: number of batches prepared ahead in background threads.
+        obs_keys: the keys read as history (default every key under ``"observation"``).
+        chunk_keys: the keys read over the whole window (default ``[ACTION_KEY]``).
+        with_replacement, seed: as in :class:`WindowSampler`.
+        transform: applied to each sample (e.g. :class:`~dipole_trl.transforms.RandomCrop`).
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> from dipole_trl.data import DemonstrationWriter
+        >>> from dipole_trl.keys import ACTION_KEY, ACTION_PAD_KEY, PROPRIO_KEY
+        >>> root = tempfile.mkdtemp()
+        >>> with DemonstrationWriter(root) as w:
+        ...     for L in (6, 9):
+        ...         _ = w.add_episode(TensorDict({ACTION_KEY: torch.randn(L, 2),
+        ...                                       PROPRIO_KEY: torch.randn(L, 3)}, [L]))
+        >>> rb = DemonstrationBuffer(root, horizon=4, n_obs_steps=2, batch_size=8, seed=0)
+        >>> s = rb.sample()
+        >>> s[PROPRIO_KEY].shape, s[ACTION_KEY].shape, s[ACTION_PAD_KEY].shape
+        (torch.Size([8, 2, 3]), torch.Size([8, 4, 2]), torch.Size([8, 4]))
+        >>> list(rb.normalizer_stats())
+        ['action', ('observation', 'proprio')]
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        *,
+        horizon: int,
+        n_obs_steps: int = 1,
+        n_action_steps: int | None = None,
+        episodes: Sequence[int] | None = None,
+        batch_size: int | None = None,
+        prefetch: int | None = None,
+        obs_keys: Sequence[NestedKey] | None = None,
+        chunk_keys: Sequence[NestedKey] = (ACTION_KEY,),
+        with_replacement: bool = False,
+        seed: int | None = None,
+        transform: Transform | Callable | None = None,
+    ) -> None:
+        root = Path(root)
+        meta = read_metadata(root)
+        if meta["num_episodes"] == 0:
+            raise ValueError(f"{root}: the dataset holds no episode yet")
+        stored = [name_key(n) for n in meta["keys"]]
+        if obs_keys is None:
+            obs_keys = [k for k in stored if isinstance(k, tuple) and k[0] == OBS_KEY]
+        for k in [*obs_keys, *chunk_keys]:
+            if k not in stored:
+                raise KeyError(f"{root}: key {k!r} is not in the dataset; it holds {stored}")
+        path = root / meta.get("storage", STORAGE_DIR)
+        storage = WindowStorage(
+            int(meta["capacity"]),
+            scratch_dir=path,
+            existsok=True,
+            n_obs_steps=n_obs_steps,
+            obs_keys=obs_keys,
+            chunk_keys=chunk_keys,
+        )
+        storage.loads(path)  # zero-copy: maps the files in place
+        # metadata.json is the commit record (see DemonstrationWriter): steps past
+        # num_steps are an interrupted write.
+        storage._len = int(meta["num_steps"])
+        sampler = WindowSampler(
+            meta["episode_ends"],
+            horizon=horizon,
+            n_obs_steps=n_obs_steps,
+            n_action_steps=n_action_steps,
+            episodes=episodes,
+            with_replacement=with_replacement,
+            seed=seed,
+        )
+        super().__init__(
+            storage=storage,
+            sampler=sampler,
+            writer=ImmutableDatasetWriter(),
+            batch_size=batch_size,
+            prefetch=prefetch,
+            transform=transform,
+        )
+        self.root = root
+        self.metadata = meta
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes in the dataset (all of them, whatever the split)."""
+        return int(self.metadata["num_episodes"])
+
+    @property
+    def episodes(self) -> list[int]:
+        """Ids of the episodes this buffer samples."""
+        return list(self.sampler.episodes)
+
+    @property
+    def episode_ends(self) -> list[int]:
+        return list(self.metadata["episode_ends"])
+
+    def episode(self, index: int) -> TensorDictBase:
+        """All steps of one episode, ``[L]`` (read from the memmap files)."""
+        ends = self.metadata["episode_ends"]
+        if not 0 <= index < len(ends):
+            raise IndexError(f"episode {index} out of range, the dataset has {len(ends)} episodes")
+        start = 0 if index == 0 else ends[index - 1]
+        return self.storage.get(torch.arange(start, ends[index]))
+
+    def normalizer_stats(self, *, recompute: bool = False) -> dict[NestedKey, dict[str, torch.Tensor]]:
+        """Per-channel ``{key: {"min": Tensor, "max": Tensor}}`` for ``policy.set_normalization``.
+
+        Keyword Args:
+            recompute: compute them from this buffer's episodes (e.g. a train split)
+                instead of reading the dataset-wide values of ``metadata.json``.
+        """
+        if not recompute:
+            return {
+                name_key(name): {"min": torch.tensor(v["min"]), "max": torch.tensor(v["max"])}
+                for name, v in self.metadata["normalizer"].items()
+            }
+        ends = self.metadata["episode_ends"]
+        rows = torch.cat(
+            [torch.arange(0 if e == 0 else ends[e - 1], ends[e]) for e in self.episodes]
+        )
+        out = {}
+        for name in self.metadata["normalizer"]:
+            key = name_key(name)
+            value = self.storage._storage.get(key)[rows].float()
+            value = value.reshape(-1, value.shape[-1]) if value.ndim > 1 else value.reshape(-1, 1)
+            out[key] = {"min": value.amin(0), "max": value.amax(0)}
+        return out
+
+
+def load_demonstrations(
+    root: str | os.PathLike,
+    *,
+    horizon: int,
+    n_obs_steps: int = 1,
+    n_action_steps: int | None = None,
+    split: Literal["all", "train", "val"] = "all",
+    val_ratio: float = 0.0,
+    split_seed: int = 0,
+    **kwargs,
+) -> DemonstrationBuffer:
+    """Opens a demonstration dataset as a :class:`DemonstrationBuffer` of windows.
+
+    Args:
+        root: the dataset directory.
+
+    Keyword Args:
+        horizon, n_obs_steps, n_action_steps: window geometry (``T``, ``To``, ``Ta``).
+        split: ``"train"`` / ``"val"`` sample the episodes of :func:`split_episodes`
+            (``val_ratio``, ``split_seed``); ``"all"`` every episode.
+        **kwargs: the other keyword arguments of :class:`DemonstrationBuffer`
+            (``batch_size``, ``prefetch``, ``seed``, ``transform``, ...).
+
+    Examples:
+        >>> # train = load_demonstrations(root, horizon=16, n_obs_steps=2, split="train",
+        >>> #                             val_ratio=0.1, batch_size=128, prefetch=4)
+        >>> # policy.set_normalization(train.normalizer_stats())
+    """
+    if split not in ("all", "train", "val"):
+        raise ValueError(f"split: got {split!r}, expected 'all', 'train' or 'val'")
+    episodes = None
+    if split != "all":
+        meta = read_metadata(root)
+        train, val = split_episodes(int(meta["num_episodes"]), val_ratio, split_seed)
+        episodes = train if split == "train" else val
+        if not episodes:
+            raise ValueError(
+                f"split {split!r}: no episode with val_ratio={val_ratio} of {meta['num_episodes']} episodes"
+            )
+    return DemonstrationBuffer(
+        root, horizon=horizon, n_obs_steps=n_obs_steps, n_action_steps=n_action_steps, episodes=episodes, **kwargs
+    )

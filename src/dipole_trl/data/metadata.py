@@ -1,0 +1,107 @@
+"""The dataset directory's metadata file: schema, atomic writes, key names.
+
+A demonstration dataset is a directory::
+
+    root/
+    ├── metadata.json          the commit record (this module); written atomically
+    ├── storage/               TorchRL LazyMemmapStorage (one memmap file per key)
+    │   ├── storage_metadata.json, meta.json, action.memmap, observation/rgb.memmap, ...
+    └── .writer.lock           held (flock) by the one writer that may append
+
+``metadata.json`` (schema version 1)::
+
+    {
+      "format": "dipole_trl.demonstrations", "schema_version": 1,
+      "created": "...", "updated": "...",
+      "capacity": 100000,                      steps the memmap files can hold
+      "storage": "storage",                    sub-directory of the memmap storage
+      "keys": {"observation.rgb": {"key": ["observation", "rgb"],
+                                    "shape": [3, 96, 96], "dtype": "uint8"}, ...},
+                                               per-step shape (no time dim)
+      "num_episodes": 10, "num_steps": 1234,
+      "episode_lengths": [...], "episode_ends": [...],   cumulative, as Diffusion Policy's zarr
+      "episodes": [{"length": 120, "camera": {"intrinsics": 3x3, "extrinsics": 4x4},
+                    "info": {...}}, ...],       camera of the first frame, the caller's info
+      "normalizer": {"action": {"min": [...], "max": [...]}, ...},  per channel, all episodes
+      "info": {...},                           the writer's ``metadata=`` argument
+      "provenance": {"dipole_trl": "0.1.0", "torch": ..., "torchrl": ..., "command": [...]}
+    }
+
+Only the steps of the episodes listed here exist: rows of the memmap files past
+``num_steps`` are leftovers of an interrupted write and are overwritten by the next one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from tensordict.utils import NestedKey
+
+__all__ = ["SCHEMA_VERSION", "FORMAT", "read_metadata", "write_json_atomic", "key_name", "name_key"]
+
+SCHEMA_VERSION = 1
+FORMAT = "dipole_trl.demonstrations"
+METADATA_FILE = "metadata.json"
+STORAGE_DIR = "storage"
+LOCK_FILE = ".writer.lock"
+
+
+def key_name(key: NestedKey) -> str:
+    """``("observation", "rgb")`` -> ``"observation.rgb"`` (the metadata's spelling)."""
+    return key if isinstance(key, str) else ".".join(key)
+
+
+def name_key(name: str) -> NestedKey:
+    """Inverse of :func:`key_name`."""
+    parts = tuple(name.split("."))
+    return parts[0] if len(parts) == 1 else parts
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    """Writes JSON to a temporary file beside ``path``, fsyncs it, then ``os.replace``-s it.
+
+    A reader sees the old file or the new one, never a partial one.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def read_metadata(root: str | os.PathLike) -> dict[str, Any]:
+    """Reads and checks ``root/metadata.json``.
+
+    Raises:
+        FileNotFoundError: ``root`` holds no dataset.
+        ValueError: the file is not a dipole_trl dataset, or of a newer schema.
+    """
+    path = Path(root) / METADATA_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no demonstration dataset here (metadata.json missing)")
+    with open(path) as f:
+        meta = json.load(f)
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:
+        raise ValueError(
+            f"{path}: schema_version {meta.get('schema_version')}, this dipole_trl reads "
+            f"<= {SCHEMA_VERSION}; upgrade dipole_trl"
+        )
+    return meta
