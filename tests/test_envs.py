@@ -65,8 +65,25 @@ def test_unknown_names_list_the_valid_ones(kwargs, listed):
         make_env(**kwargs, image_size=32, num_points=16)
 
 
-def test_tasks_are_registered():
-    assert {"close_box", "stack_cube"} <= set(TASKS)
+def test_six_tasks_are_registered():
+    expected = {"close_box", "stack_cube", "pick_soup", "pick_butter", "pick_juice", "pick_tomato"}
+    assert expected == set(TASKS)
+
+
+def test_receptacle_variant_on_a_task_without_receptacle_is_an_error():
+    with pytest.raises(ValueError, match="unseen_region"):
+        _make_base("close_box", variant="bowl", render=False)
+
+
+@pytest.mark.parametrize("task", ["pick_soup", "pick_butter", "pick_juice", "pick_tomato"])
+def test_clutter_has_distractors_sharing_shape_or_colour(task):
+    env = _make_base(task, render=False)
+    objects = env.objects()
+    (_, shape, colour), distractors = objects[0], objects[1:]
+    assert len(distractors) >= 3
+    assert any(s == shape and c != colour for _, s, c in distractors)
+    assert any(s != shape and c == colour for _, s, c in distractors)
+    assert all((s, c) != (shape, colour) for _, s, c in distractors)
 
 
 # ---------------------------------------------------------------------- pools
@@ -268,3 +285,41 @@ def test_expert_action_through_torchrl_rollout_succeeds():
     rollout = env.rollout(env.base_env.MAX_STEPS, policy)
     assert rollout["next", "success"][-1].item()
     assert rollout["next", "done"][-1].item()
+
+
+# ---------------------------------------------------------------------- zero-shot variants
+@pytest.mark.parametrize("variant", ["bowl", "cup", "drawer"])
+def test_receptacle_variants_replace_the_basket_and_the_expert_still_succeeds(variant):
+    env = _make_base("pick_soup", variant=variant, render=False, expert=True, seed=7)
+    names = {env.model.geom(i).name for i in range(env.model.ngeom)}
+    assert "receptacle_front" not in names or variant == "drawer"
+    assert env.receptacle.kind == variant
+    env.reset_state()
+    assert env.penetrations(tol=0.001) == []
+    assert _run_expert(env)
+
+
+def test_light_variant_cycles_the_light_colour():
+    env = _make_base("close_box", variant="light", image_size=32, seed=0)
+    env.reset()
+    colours = []
+    for _ in range(3):
+        env.step_state(env.proprio()[:9])
+        colours.append(env.model.light_diffuse[0].copy())
+    assert not np.allclose(colours[0], colours[1]) and not np.allclose(colours[1], colours[2])
+    plain = _make_base("close_box", image_size=32, seed=0)
+    plain.reset()
+    before = plain.model.light_diffuse[0].copy()
+    plain.step_state(plain.proprio()[:9])
+    assert np.allclose(before, plain.model.light_diffuse[0])
+
+
+@pytest.mark.parametrize("task", ["close_box", "stack_cube", "pick_tomato"])
+def test_unseen_region_places_the_main_object_outside_the_training_region(task):
+    env = _make_base(task, variant="unseen_region", render=False, expert=True, seed=0)
+    body = {"close_box": "box", "stack_cube": "red_cube"}.get(task, "target")
+    high_y = env.PLACEMENT.high[1]
+    for _ in range(3):
+        env.reset_state()
+        assert env.body_pose_table(body)[0][1] > high_y
+    assert _run_expert(env)
