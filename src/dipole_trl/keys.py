@@ -121,8 +121,8 @@ def validate_entry(
     """
     value = tensordict.get(key, default=None)
     if value is None:
-        present = sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True))
-        raise KeyError(f"missing key {_fmt(key)}; the input holds {present}")
+        present = ", ".join(sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True)))
+        raise KeyError(f"missing key {_fmt(key)}; the input holds: {present}")
     batch_shape = tensordict.batch_size if batch_shape is None else torch.Size(batch_shape)
     expected = (
         "["

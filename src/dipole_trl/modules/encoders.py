@@ -55,7 +55,7 @@ class ResNet18Encoder(nn.Module):
         self.in_channels = in_channels
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        if image.ndim < 4 or image.shape[-3] != self.in_channels or min(image.shape[-2:]) < 32:
+        if image.ndim < 3 or image.shape[-3] != self.in_channels or min(image.shape[-2:]) < 32:
             raise ValueError(
                 f"ResNet18Encoder: got image shape {list(image.shape)}, expected "
                 f"[*B, {self.in_channels}, H, W] with H, W >= 32"

@@ -1,0 +1,230 @@
+import pytest
+import torch
+from _policy_utils import ACTION_DIM, PROPRIO_DIM, make_obs, make_small_policy
+from tensordict import TensorDict
+from torchrl.modules import MultiStepActorWrapper
+
+from dipole_trl import POLICY_NAMES, DiffusionLoss, keys, make_policy
+from dipole_trl.policy import PAPER_DEFAULTS
+
+UNET_BASE, UNET_PER_COND = 62_993_545, 14_336
+# per-step condition size of each variant at the paper's settings (To = 3)
+STEP_DIM = {
+    "dipole": 256 + 64,
+    "dipole_no_dropout": 256 + 64,
+    "dipole_no_residual": 256 + 64,
+    "dipole_concat": 512 + 128 + 64,
+    "dipole_early_fusion": 128 + 64,
+    "rgb_resnet18": 512 + 64,
+    "pc_dp3": 64 + 64,
+}
+
+
+def _n(module):
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_paper_defaults():
+    policy = make_policy("dipole", action_dim=9, proprio_dim=9)
+    assert (policy.n_obs_steps, policy.horizon, policy.n_action_steps) == (3, 8, 4)
+    assert (policy.image_size, policy.num_points) == (256, 4096)
+    assert (policy.sampler, policy.num_inference_steps) == ("ddpm", 100)
+    assert policy.obs_encoder.dropout.p == 0.2 and policy.obs_encoder.dropout.granularity == "step"
+    assert policy.global_cond_dim == 960
+    assert _n(policy.unet) == UNET_BASE + UNET_PER_COND * 960 == 76_756_105
+    assert _n(policy.obs_encoder.rgb_encoder) == 11_176_512
+    assert policy.obs_encoder.point_encoder.out_dim == 128
+    assert policy.scheduler.num_train_timesteps == 100
+
+
+@pytest.mark.parametrize("name", POLICY_NAMES)
+def test_every_variant_unet_size_at_paper_settings(name):
+    policy = make_policy(name, action_dim=9, proprio_dim=9)
+    assert policy.global_cond_dim == 3 * STEP_DIM[name]
+    assert _n(policy.unet) == UNET_BASE + UNET_PER_COND * 3 * STEP_DIM[name]
+
+
+def test_variants_differ_as_named():
+    enc = {n: make_small_policy(n).obs_encoder for n in POLICY_NAMES}
+    assert enc["dipole_no_dropout"].dropout.p == 0.0
+    assert enc["dipole_no_residual"].fusion.residual is False and enc["dipole"].fusion.residual is True
+    assert type(enc["dipole_concat"].fusion).__name__ == "ConcatFusion" and enc["dipole_concat"].dropout.p == 0.2
+    assert enc["dipole_early_fusion"].rgb_encoder is None and enc["dipole_early_fusion"].point_encoder.in_channels == 6
+    assert enc["rgb_resnet18"].point_encoder is None and enc["pc_dp3"].rgb_encoder is None
+
+
+@pytest.mark.parametrize("name", POLICY_NAMES)
+def test_in_and_out_keys(name):
+    policy = make_small_policy(name)
+    expected = {
+        "dipole_early_fusion": [keys.POINT_CLOUD_KEY, keys.POINT_COLOR_KEY, keys.PROPRIO_KEY],
+        "rgb_resnet18": [keys.RGB_KEY, keys.PROPRIO_KEY],
+        "pc_dp3": [keys.POINT_CLOUD_KEY, keys.PROPRIO_KEY],
+    }.get(name, [keys.RGB_KEY, keys.POINT_CLOUD_KEY, keys.PROPRIO_KEY])
+    assert policy.in_keys == expected
+    assert policy.out_keys == [keys.ACTION_PRED_KEY, keys.ACTION_CHUNK_KEY]
+    out = policy.eval()(make_obs((2,)))
+    assert out[keys.ACTION_PRED_KEY].shape == (2, 8, ACTION_DIM)
+
+
+@pytest.mark.parametrize("batch", [(), (4,), (2, 3)])
+def test_batch_layouts(batch):
+    policy = make_small_policy().eval()
+    out = policy(make_obs(batch))
+    pred, chunk = out[keys.ACTION_PRED_KEY], out[keys.ACTION_CHUNK_KEY]
+    assert pred.shape == (*batch, 8, ACTION_DIM) and pred.dtype == torch.float32
+    assert chunk.shape == (*batch, 4, ACTION_DIM)
+    torch.testing.assert_close(chunk, pred[..., 2:6, :])  # from index n_obs_steps - 1
+
+
+def test_custom_keys():
+    policy = make_small_policy("pc_dp3", point_cloud_key=("obs", "pts"), proprio_key="q", action_chunk_key="act_chunk")
+    obs = make_obs((2,))
+    td = TensorDict({("obs", "pts"): obs[keys.POINT_CLOUD_KEY], "q": obs[keys.PROPRIO_KEY]}, [2])
+    assert policy.eval()(td)["act_chunk"].shape == (2, 4, ACTION_DIM)
+
+
+def test_same_seed_same_output_and_real_sampling():
+    policy = make_small_policy().eval()
+    obs = make_obs((2,))
+    torch.manual_seed(7)
+    a = policy(obs.clone())[keys.ACTION_PRED_KEY]
+    torch.manual_seed(7)
+    b = policy(obs.clone())[keys.ACTION_PRED_KEY]
+    c = policy(obs.clone())[keys.ACTION_PRED_KEY]
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)  # every call is a fresh sample from noise
+
+
+def test_ddim_on_the_same_weights_and_denormalization():
+    policy = make_small_policy().eval()
+    low, high = torch.linspace(10, 18, ACTION_DIM), torch.linspace(11, 30, ACTION_DIM)
+    policy.set_normalization({
+        keys.ACTION_KEY: {"min": low, "max": high},
+        keys.PROPRIO_KEY: {"min": -torch.ones(PROPRIO_DIM), "max": torch.ones(PROPRIO_DIM)},
+    })
+    for sampler, steps in (("ddpm", 8), ("ddim", 4)):
+        policy.sampler, policy.num_inference_steps = sampler, steps
+        pred = policy(make_obs((16,)))[keys.ACTION_PRED_KEY]
+        assert (pred >= low - 1e-4).all() and (pred <= high + 1e-4).all()
+        # and the output spans the range: de-normalization really applied per channel
+        assert (pred.amax((0, 1)) - pred.amin((0, 1)) > 0.2 * (high - low)).all()
+
+
+def test_normalization_round_trip_and_travels_in_state_dict():
+    policy = make_small_policy()
+    stats = {
+        "action": {"min": torch.arange(9.0), "max": torch.arange(9.0) * 2 + 1},
+        ("observation", "proprio"): {"min": torch.zeros(9), "max": torch.full((9,), 4.0)},
+        keys.POINT_CLOUD_KEY: {"min": torch.tensor([-1.0, -1.0, 0.0]), "max": torch.tensor([1.0, 1.0, 0.0])},
+    }
+    policy.set_normalization(stats)
+    a = torch.rand(5, 8, 9) * 10
+    torch.testing.assert_close(policy.unnormalize_action(policy.normalize_action(a)), a)
+    torch.testing.assert_close(policy.normalize_action(torch.arange(9.0)), -torch.ones(9))
+    torch.testing.assert_close(policy.point_normalizer.normalize(torch.tensor([1.0, -1.0, 0.0])), torch.tensor([1.0, -1.0, 0.0]))
+    fresh = make_small_policy()
+    fresh.load_state_dict(policy.state_dict())
+    torch.testing.assert_close(fresh.normalize_action(a), policy.normalize_action(a))
+    with pytest.raises(KeyError, match="missing statistics for key 'action'"):
+        fresh.set_normalization({keys.PROPRIO_KEY: stats[("observation", "proprio")]})
+
+
+@pytest.mark.parametrize(
+    "mutate,error,pattern",
+    [
+        (lambda td: td.del_(keys.RGB_KEY), KeyError, r"missing key \('observation', 'rgb'\)"),
+        (lambda td: td.set(keys.RGB_KEY, td[keys.RGB_KEY].float()), TypeError, r"'rgb'\): got dtype torch.float32, expected torch.uint8"),
+        (lambda td: td.set(keys.PROPRIO_KEY, torch.randn(2, 3, 5)), ValueError, r"'proprio'\): got shape \[2, 3, 5\], expected \[2, 3, 9\]"),
+        (lambda td: td.set(keys.POINT_CLOUD_KEY, torch.randn(2, 3, 32, 3)), ValueError, r"'point_cloud'\): got shape \[2, 3, 32, 3\], expected \[2, 3, 64, 3\].*N=64"),
+        (lambda td: td.set(keys.POINT_CLOUD_KEY, torch.randint(0, 5, (2, 3, 64, 3))), TypeError, "expected a floating dtype"),
+    ],
+)
+def test_bad_inputs_name_the_key(mutate, error, pattern):
+    policy = make_small_policy().eval()
+    td = make_obs((2,))
+    mutate(td)
+    with pytest.raises(error, match=pattern):
+        policy(td)
+
+
+def test_wrong_history_length_is_named():
+    policy = make_small_policy().eval()
+    with pytest.raises(ValueError, match=r"'rgb'\): got shape \[2, 2, 3, 32, 32\], expected \[2, 3, 3, 32, 32\].*To=3"):
+        policy(make_obs((2,), n_obs_steps=2))
+    loss = DiffusionLoss(make_small_policy())
+    with pytest.raises(ValueError, match=r"key 'action': got shape \[2, 4, 9\], expected \[2, 8, 9\]"):
+        loss(make_obs((2,), horizon=4))
+
+
+def test_bad_construction():
+    with pytest.raises(ValueError, match="unknown policy 'dp4'; valid names: dipole, rgb_resnet18"):
+        make_policy("dp4", action_dim=9, proprio_dim=9)
+    with pytest.raises(TypeError, match=r"unknown overrides \['image_sise'\]"):
+        make_policy("dipole", action_dim=9, proprio_dim=9, image_sise=32)
+    with pytest.raises(ValueError, match="horizon=6 must be divisible by 4"):
+        make_small_policy(horizon=6, n_action_steps=2)
+    with pytest.raises(ValueError, match="n_obs_steps - 1 \\+ n_action_steps <= horizon"):
+        make_small_policy(n_action_steps=7)
+    assert set(PAPER_DEFAULTS) >= {"image_size", "num_points", "n_obs_steps", "horizon", "n_action_steps",
+                                   "down_dims", "dropout_p", "num_inference_steps"}
+
+
+def _encoder_grad_norms(policy, masked):
+    policy.train()
+    policy.obs_encoder.masked_modality = masked
+    policy.zero_grad()
+    DiffusionLoss(policy)(make_obs((4,)))["loss_diffusion"].backward()
+    norm = lambda m: sum(float(p.grad.abs().sum()) for p in m.parameters() if p.grad is not None)  # noqa: E731
+    enc = policy.obs_encoder
+    return norm(enc.rgb_encoder), norm(enc.point_encoder), norm(enc.proprio_encoder)
+
+
+def test_masked_modality_gets_no_gradient():
+    policy = make_small_policy("dipole", dropout_p=0.0)
+    rgb, pc, q = _encoder_grad_norms(policy, "none")
+    assert rgb > 0 and pc > 0 and q > 0
+    rgb, pc, q = _encoder_grad_norms(policy, "rgb")
+    assert rgb == 0.0 and pc > 0 and q > 0
+    rgb, pc, q = _encoder_grad_norms(policy, "point_cloud")
+    assert pc == 0.0 and rgb > 0 and q > 0
+
+
+def test_modality_dropout_starves_the_masked_encoder_per_step():
+    # with p = 0.5 over many steps, some steps train only the point cloud, some only RGB
+    policy = make_small_policy("dipole", dropout_p=0.5)
+    seen = set()
+    for seed in range(12):
+        torch.manual_seed(seed)
+        rgb, pc, _ = _encoder_grad_norms(policy, "none")
+        seen.add((rgb > 0, pc > 0))
+    assert (False, True) in seen and (True, False) in seen and (True, True) in seen
+
+
+def test_masked_modality_in_eval_ignores_that_input():
+    policy = make_small_policy().eval()
+    policy.obs_encoder.masked_modality = "rgb"
+    obs = make_obs((2,))
+    other = obs.clone()
+    other[keys.RGB_KEY] = 255 - other[keys.RGB_KEY]
+    torch.manual_seed(0)
+    a = policy(obs)[keys.ACTION_PRED_KEY]
+    torch.manual_seed(0)
+    b = policy(other)[keys.ACTION_PRED_KEY]
+    assert torch.equal(a, b)
+
+
+def test_ready_for_multistep_actor_wrapper():
+    policy = make_small_policy().eval()
+    wrapper = MultiStepActorWrapper(policy, n_steps=4)
+    td = make_obs((2,))
+    td["is_init"] = torch.ones(2, 1, dtype=torch.bool)
+    out = wrapper(td)
+    chunk = out[keys.ACTION_CHUNK_KEY].clone()
+    assert out["action"].shape == (2, ACTION_DIM)
+    torch.testing.assert_close(out["action"], chunk[:, 0])
+    # the next steps come from the cache without a new sample
+    for i in range(1, 4):
+        out.set("is_init", torch.zeros(2, 1, dtype=torch.bool))
+        out = wrapper(out)
+        torch.testing.assert_close(out["action"], chunk[:, i])

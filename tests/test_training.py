@@ -1,0 +1,65 @@
+import math
+
+import pytest
+import torch
+from _policy_utils import make_small_policy
+
+from dipole_trl import EMA, make_lr_scheduler, make_optimizer
+from dipole_trl.training import ema_decay
+
+
+def test_ema_decay_formula():
+    assert ema_decay(0) == 0.0
+    assert ema_decay(10) == pytest.approx(1 - 11 ** -0.75)
+    assert ema_decay(10**9) == 0.9999
+
+
+def test_ema_update_is_the_weighted_average():
+    net = torch.nn.Linear(3, 2)
+    ema = EMA(net)
+    history = [ema.module.weight.clone()]
+    for step in range(5):
+        with torch.no_grad():
+            net.weight.add_(1.0)
+        expected = ema_decay(step) * history[-1] + (1 - ema_decay(step)) * net.weight
+        ema.update(net)
+        torch.testing.assert_close(ema.module.weight, expected)
+        history.append(ema.module.weight.clone())
+    assert ema.step == 5
+    assert not any(p.requires_grad for p in ema.module.parameters())
+
+
+def test_ema_of_a_policy_copies_normalization_and_restores_step():
+    policy = make_small_policy("pc_dp3")
+    ema = EMA(policy)
+    with torch.no_grad():
+        policy.action_normalizer.scale.fill_(3.0)
+    ema.update(policy)
+    assert torch.equal(ema.module.action_normalizer.scale, policy.action_normalizer.scale)
+    ema.update(policy)
+    restored = EMA(make_small_policy("pc_dp3"))
+    restored.load_state_dict(ema.state_dict())
+    assert restored.step == 2
+    assert torch.equal(restored.module.unet.final_conv[1].weight, ema.module.unet.final_conv[1].weight)
+
+
+def test_optimizer_has_paper_settings():
+    opt = make_optimizer(torch.nn.Linear(2, 2))
+    group = opt.param_groups[0]
+    assert isinstance(opt, torch.optim.AdamW)
+    assert group["lr"] == 1e-4 and group["betas"] == (0.95, 0.999) and group["weight_decay"] == 1e-6
+
+
+def test_cosine_schedule_with_warmup():
+    opt = make_optimizer(torch.nn.Linear(2, 2))
+    sched = make_lr_scheduler(opt, num_training_steps=1500, num_warmup_steps=500)
+    lrs = []
+    for _ in range(1500):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == 0.0
+    assert lrs[250] == pytest.approx(0.5e-4)
+    assert lrs[500] == pytest.approx(1e-4)
+    assert lrs[1000] == pytest.approx(1e-4 * 0.5 * (1 + math.cos(math.pi * 0.5)))
+    assert lrs[-1] < 1e-9 + 1e-4 * (1 - math.cos(math.pi / 1000)) and max(lrs) == pytest.approx(1e-4)
