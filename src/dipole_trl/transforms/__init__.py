@@ -8,6 +8,7 @@
 """
 
 from dipole_trl.transforms.fps import farthest_point_sampling, fps_coverage
+from dipole_trl.transforms.image import ImageResize, RandomCrop, resize_intrinsics
 from dipole_trl.transforms.point_cloud import (
     DepthToPointCloud,
     PointCloudSample,
@@ -17,9 +18,12 @@ from dipole_trl.transforms.point_cloud import (
 
 __all__ = [
     "DepthToPointCloud",
+    "ImageResize",
     "PointCloudSample",
+    "RandomCrop",
     "back_project",
     "depth_to_point_cloud",
     "farthest_point_sampling",
     "fps_coverage",
+    "resize_intrinsics",
 ]
