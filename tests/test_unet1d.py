@@ -35,3 +35,19 @@ def test_horizon_must_divide():
     unet = ConditionalUnet1D(2, 4, down_dims=(16, 32, 64))
     with pytest.raises(ValueError, match="horizon 6 must be divisible by 4"):
         unet(torch.randn(1, 6, 2), 0, torch.randn(1, 4))
+
+
+def test_condition_cache_gives_the_same_prediction():
+    torch.manual_seed(0)
+    unet = ConditionalUnet1D(9, 24, down_dims=(16, 32, 64))
+    x, g = torch.randn(3, 8, 9), torch.randn(3, 24)
+    cache = unet.condition_cache(g)
+    for t in (0, 37, 99):
+        reference_film = torch.cat([unet.diffusion_step_encoder(torch.tensor([t] * 3)), g], -1)
+        block = unet.down_modules[0][0]
+        direct = block.cond_encoder(reference_film)  # Mish -> Linear on [e_t, g], the reference way
+        step = torch.nn.functional.mish(unet.diffusion_step_encoder(torch.tensor([t] * 3)))
+        torch.testing.assert_close(torch.nn.functional.linear(step, block.cond_encoder[1].weight[:, :128]) + cache[0], direct)
+        torch.testing.assert_close(unet(x, t, cond_cache=cache), unet(x, t, g))
+    with pytest.raises(ValueError, match="pass global_cond or cond_cache"):
+        unet(x, 0)

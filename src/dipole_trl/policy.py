@@ -280,8 +280,9 @@ class DiffusionPolicy(TensorDictModuleBase):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Denoises a chunk from Gaussian noise: ``[B, G]`` -> normalized ``[B, T, Da]``."""
+        cache = self.unet.condition_cache(global_cond)  # the same at every denoising step
         return self.scheduler.sample(
-            lambda x, t: self.unet(x, t, global_cond),
+            lambda x, t: self.unet(x, t, cond_cache=cache),
             (global_cond.shape[0], self.horizon, self.action_dim),
             sampler=sampler or self.sampler,
             num_inference_steps=num_inference_steps or self.num_inference_steps,

@@ -50,7 +50,12 @@ class Conv1dBlock(nn.Sequential):
 
 
 class ConditionalResidualBlock1D(nn.Module):
-    """Two conv blocks with FiLM (scale and bias from ``cond``) between them."""
+    """Two conv blocks with FiLM between them: ``scale * h + bias`` from the condition.
+
+    ``cond_encoder`` is ``Mish -> Linear(cond_dim, 2 * out_channels)`` over
+    ``cond = [step embedding, global condition]``, as in the reference; the U-Net
+    computes the FiLM vector (:meth:`ConditionalUnet1D.condition_cache`) and passes it in.
+    """
 
     def __init__(
         self, in_channels: int, out_channels: int, cond_dim: int, kernel_size: int, n_groups: int
@@ -64,9 +69,10 @@ class ConditionalResidualBlock1D(nn.Module):
         )
         self.out_channels = out_channels
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """``x [B, C_in, T]``, ``film [B, 2 * C_out]`` -> ``[B, C_out, T]``."""
         h = self.block1(x)
-        scale, bias = self.cond_encoder(cond).reshape(-1, 2, self.out_channels, 1).unbind(1)
+        scale, bias = film.reshape(-1, 2, self.out_channels, 1).unbind(1)
         h = self.block2(scale * h + bias)
         return h + self.residual_conv(x)
 
@@ -150,27 +156,66 @@ class ConditionalUnet1D(nn.Module):
         )
         self.input_dim = input_dim
         self.global_cond_dim = global_cond_dim
+        self.diffusion_step_embed_dim = dsed
         self.horizon_multiple = 2 ** (len(down_dims) - 1)
 
+    def _blocks(self) -> list[ConditionalResidualBlock1D]:
+        # in the order forward() visits them: down levels, middle, up levels
+        return [m for m in self.modules() if isinstance(m, ConditionalResidualBlock1D)]
+
+    def condition_cache(self, global_cond: torch.Tensor) -> list[torch.Tensor]:
+        """The global condition's share of every block's FiLM vector, ``[B, 2 * C]`` each.
+
+        Because ``Mish`` acts elementwise, ``Linear(Mish([e_t, g]))`` splits into
+        ``W_t Mish(e_t) + (W_g Mish(g) + b)``; the second term does not depend on the
+        diffusion step, so a sampler computes it once per chunk instead of once per
+        denoising step (at batch 1 this skips 18% of the paper U-Net's weight reads).
+        """
+        g = nn.functional.mish(global_cond)
+        dsed = self.diffusion_step_embed_dim
+        return [
+            nn.functional.linear(g, b.cond_encoder[1].weight[:, dsed:], b.cond_encoder[1].bias)
+            for b in self._blocks()
+        ]
+
     def forward(
-        self, sample: torch.Tensor, timestep: torch.Tensor | int, global_cond: torch.Tensor
+        self,
+        sample: torch.Tensor,
+        timestep: torch.Tensor | int,
+        global_cond: torch.Tensor | None = None,
+        *,
+        cond_cache: list[torch.Tensor] | None = None,
     ) -> torch.Tensor:
+        """Predicts the noise; pass ``global_cond`` or its :meth:`condition_cache`."""
         if sample.shape[1] % self.horizon_multiple:
             raise ValueError(
                 f"ConditionalUnet1D: horizon {sample.shape[1]} must be divisible by "
                 f"{self.horizon_multiple}"
             )
+        if cond_cache is None:
+            if global_cond is None:
+                raise ValueError("ConditionalUnet1D: pass global_cond or cond_cache")
+            cond_cache = self.condition_cache(global_cond)
         timestep = torch.as_tensor(timestep, device=sample.device).expand(sample.shape[0])
-        cond = torch.cat([self.diffusion_step_encoder(timestep), global_cond], dim=-1)
+        step = nn.functional.mish(self.diffusion_step_encoder(timestep))
+        dsed = self.diffusion_step_embed_dim
+        films = iter(
+            [
+                nn.functional.linear(step, b.cond_encoder[1].weight[:, :dsed]) + cached
+                for b, cached in zip(self._blocks(), cond_cache)
+            ]
+        )
         x = sample.transpose(1, 2)
         skips = []
         for res1, res2, down in self.down_modules:
-            x = res2(res1(x, cond), cond)
+            x = res1(x, next(films))
+            x = res2(x, next(films))
             skips.append(x)
             x = down(x)
         for res in self.mid_modules:
-            x = res(x, cond)
+            x = res(x, next(films))
         for res1, res2, up in self.up_modules:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = up(res2(res1(x, cond), cond))
+            x = res1(x, next(films))
+            x = up(res2(x, next(films)))
         return self.final_conv(x).transpose(1, 2)

@@ -1,0 +1,124 @@
+"""Benchmark of the DIPOLE policy: parameters per part, inference and training-step time.
+
+Usage::
+
+    python bench/bench_policy.py                 # paper configuration and the small preset
+    python bench/bench_policy.py --preset small  # the small preset only (~1 min)
+    python bench/bench_policy.py --threads 1
+
+Prints markdown tables; the latest figures are kept in ``docs/performance.md``.
+Timings are medians over ``--repeats`` runs after one warm-up run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from dipole_trl import DiffusionLoss, keys, make_optimizer, make_policy
+from dipole_trl.policy import count_parameters
+
+PRESETS = {
+    # Table S1 of the paper.
+    "paper": dict(image_size=256, num_points=4096),
+    # A CPU-sized preset: smaller images, points and U-Net, same architecture otherwise.
+    "small": dict(image_size=96, num_points=1024, down_dims=(64, 128, 256)),
+}
+
+
+def make_batch(policy, batch_size: int) -> TensorDict:
+    b, to, s, n = batch_size, policy.n_obs_steps, policy.image_size, policy.num_points
+    return TensorDict(
+        {
+            keys.RGB_KEY: torch.randint(0, 256, (b, to, 3, s, s), dtype=torch.uint8),
+            keys.POINT_CLOUD_KEY: torch.randn(b, to, n, 3),
+            keys.PROPRIO_KEY: torch.randn(b, to, policy.proprio_dim),
+            keys.ACTION_KEY: torch.rand(b, policy.horizon, policy.action_dim) * 2 - 1,
+            keys.ACTION_PAD_KEY: torch.zeros(b, policy.horizon, dtype=torch.bool),
+        },
+        batch_size=[b],
+    )
+
+
+def timed(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def parameter_rows(policy) -> list[tuple[str, int]]:
+    enc = policy.obs_encoder
+    parts = [
+        ("RGB encoder (ResNet-18, GroupNorm)", enc.rgb_encoder),
+        ("point-cloud encoder (PointNet)", enc.point_encoder),
+        ("proprio encoder (MLP)", enc.proprio_encoder),
+        ("fusion (projections + cross-attention)", enc.fusion),
+        ("U-Net", policy.unet),
+    ]
+    rows = [(name, count_parameters(m)) for name, m in parts if m is not None]
+    rows.append(("total", count_parameters(policy)))
+    return rows
+
+
+def bench_preset(name: str, repeats: int, train_batches: list[int]) -> None:
+    torch.manual_seed(42)
+    policy = make_policy("dipole", action_dim=9, proprio_dim=9, **PRESETS[name])
+    print(f"\n### {name}: {PRESETS[name]}\n")
+    print("| part | parameters |\n|---|---:|")
+    for part, n in parameter_rows(policy):
+        print(f"| {part} | {n:,} |")
+
+    policy.eval()
+    one = make_batch(policy, 1)
+    cond = policy.encode(one).reshape(1, -1)
+    noisy = torch.randn(1, policy.horizon, policy.action_dim)
+    rows = []
+    with torch.inference_mode():
+        rows.append(("U-Net forward, batch 1", timed(lambda: policy.predict_noise(noisy, torch.tensor(5), cond), repeats * 5)))
+        rows.append(("RGB encoder, batch 1 x 1 frame", timed(lambda: policy.obs_encoder.rgb_encoder(torch.randn(1, 3, policy.image_size, policy.image_size)), repeats * 3)))
+        rows.append(("point encoder, batch 1 x 1 cloud", timed(lambda: policy.obs_encoder.point_encoder(torch.randn(1, policy.num_points, 3)), repeats * 3)))
+        for sampler, steps in (("ddpm", 100), ("ddim", 10)):
+            policy.sampler, policy.num_inference_steps = sampler, steps
+            rows.append((f"one chunk, batch 1, {sampler.upper()}-{steps} (encode + sample)", timed(lambda: policy(one.clone()), repeats)))
+
+    policy.train()
+    loss_fn = DiffusionLoss(policy)
+    opt = make_optimizer(policy)
+    for b in train_batches:
+        batch = make_batch(policy, b)
+
+        def step():
+            opt.zero_grad(set_to_none=True)
+            loss_fn(batch)["loss_diffusion"].backward()
+            opt.step()
+
+        rows.append((f"training step, batch {b} (forward + backward + AdamW)", timed(step, max(1, repeats // 2))))
+    print("\n| measurement | time |\n|---|---:|")
+    for label, seconds in rows:
+        print(f"| {label} | {seconds * 1e3:,.1f} ms |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", choices=["all", *PRESETS], default="all")
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--train-batches", type=int, nargs="+", default=[8, 32])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or platform.machine()}")
+    for name in PRESETS if args.preset == "all" else [args.preset]:
+        bench_preset(name, args.repeats, args.train_batches)
+
+
+if __name__ == "__main__":
+    main()
