@@ -29,8 +29,9 @@ Reading (any number of processes; the memmap files are mapped, not copied)::
 
 Importing Diffusion Policy / DP3 zarr stores::
 
-    import_zarr(src, dst, *, progress=True, ...) -> DemonstrationBuffer-ready directory
-    python -m dipole_trl.data.import_zarr SRC DST
+    import_zarr(src, dst, *, arrays=DEFAULT_ARRAYS, require=("action", "state"),
+                metadata=None, progress=True) -> int   (episodes in dst)
+    python -m dipole_trl.data.import_zarr SRC DST [--require img,state,action] [--no-progress]
 
 ``docs/data.md`` describes the directory layout, the metadata schema and the padding.
 """
@@ -44,6 +45,7 @@ from dipole_trl.data.buffer import (
 )
 from dipole_trl.data.metadata import SCHEMA_VERSION, read_metadata
 from dipole_trl.data.writer import DemonstrationWriter
+from dipole_trl.data.zarr_import import ZarrImportError, import_zarr
 
 __all__ = [
     "DemonstrationBuffer",
@@ -51,6 +53,8 @@ __all__ = [
     "SCHEMA_VERSION",
     "WindowSampler",
     "WindowStorage",
+    "ZarrImportError",
+    "import_zarr",
     "load_demonstrations",
     "read_metadata",
     "split_episodes",
