@@ -5,8 +5,8 @@ already picked (Eldar et al., 1997); DP3 and DIPOLE downsample their point cloud
 it (paper, Appendix A). Two backends compute it:
 
 * ``"fpsample"``: the ``fpsample`` package (Rust, CPU only), bucket-based FPS on a
-  KD-tree with line splits ("QuickFPS"). On this project's CPU it turns a 256 x 256
-  depth frame (65,536 points) into 4,096 samples in ~14 ms on one core.
+  KD-tree with line splits ("QuickFPS"). On this project's CPU it turns the ~26k
+  cropped points of a 256 x 256 depth frame into 4,096 samples in ~10 ms on one core.
 * ``"torch"``: a vectorized exact FPS in torch, batched over frames (one ``argmax`` per
   sample over ``[F, n]`` distances). On a CPU it is ~40x slower than ``fpsample``, but
   it runs on any device, so it is the choice for CUDA tensors.
@@ -31,9 +31,9 @@ __all__ = ["farthest_point_sampling", "fps_coverage", "FPSBackend"]
 
 FPSBackend = Literal["auto", "fpsample", "torch"]
 
-# Height of fpsample's KD-tree (bucket size 2**h). 7 was the fastest of 3/5/7/9 for
-# 16k-65k points -> 4,096 samples on this project's CPU.
-_KDTREE_HEIGHT = 7
+# Height of fpsample's KD-tree (bucket size 2**h). 6 was within 10% of the fastest of
+# 4..7 for 16k-65k points -> 4,096 samples on this project's CPU (bench/bench_data.py).
+_KDTREE_HEIGHT = 6
 
 
 def _start_index(n: int, generator: torch.Generator | None) -> int:

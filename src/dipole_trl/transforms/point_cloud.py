@@ -128,9 +128,10 @@ def back_project(
         cam = torch.stack([xn * depth, yn * depth, depth], -1)
     else:
         raise ValueError(f"convention: got {convention!r}, expected 'opengl' or 'opencv'")
-    rot = e[..., None, None, :3, :3]
-    trans = e[..., None, None, :3, 3]
-    return (rot @ cam.unsqueeze(-1)).squeeze(-1) + trans
+    # [*, H*W, 3] @ R^T as one batched matmul (a 3x3 matmul per pixel is ~5x slower)
+    world = torch.matmul(cam.reshape(*cam.shape[:-3], h * w, 3), e[..., :3, :3].transpose(-1, -2))
+    world = world + e[..., None, :3, 3]
+    return world.reshape(cam.shape)
 
 
 def _valid_mask(
