@@ -326,3 +326,33 @@ def test_transform_on_sampled_history(tmp_path):
     assert pc.shape == (4, 2, 32, 3)
     # depth 1 + t/100 seen along -z by a camera at x = episode id: all points at z = -depth
     assert torch.allclose(pc[..., 2], -s[DEPTH_KEY].amax((-1, -2))[..., None].expand(4, 2, 32))
+
+
+def test_samples_and_stats_feed_the_policy_and_loss(tmp_path):
+    """Contract with dipole_trl.make_policy / DiffusionLoss: a sample trains as it is."""
+    dipole_trl = pytest.importorskip("dipole_trl")
+    make_policy = getattr(dipole_trl, "make_policy", None)
+    loss_cls = getattr(dipole_trl, "DiffusionLoss", None)
+    if make_policy is None or loss_cls is None:
+        pytest.skip("policy not available")
+    root = tmp_path / "ds"
+    with DemonstrationWriter(root) as w:
+        for i in range(3):
+            w.add_episode(
+                TensorDict(
+                    {
+                        RGB_KEY: torch.randint(0, 256, (12, 3, 32, 32), dtype=torch.uint8),
+                        POINT_CLOUD_KEY: torch.randn(12, 64, 3),
+                        PROPRIO_KEY: torch.randn(12, 4),
+                        ACTION_KEY: torch.randn(12, 2) * 3,
+                    },
+                    [12],
+                )
+            )
+    rb = load_demonstrations(root, horizon=8, n_obs_steps=3, n_action_steps=4, batch_size=4, seed=0)
+    policy = make_policy("dipole", action_dim=2, proprio_dim=4, image_size=32, num_points=64,
+                         down_dims=(16, 32, 64), n_obs_steps=3, horizon=8, n_action_steps=4)
+    policy.set_normalization(rb.normalizer_stats())
+    out = loss_cls(policy)(rb.sample())
+    assert torch.isfinite(out["loss_diffusion"])
+    out["loss_diffusion"].backward()
