@@ -14,7 +14,7 @@ import math
 import torch
 from torch import nn
 
-__all__ = ["EMA", "ema_decay", "make_optimizer", "make_lr_scheduler"]
+__all__ = ["EMA", "ema_decay", "encoder_grad_norms", "make_optimizer", "make_lr_scheduler"]
 
 
 def ema_decay(step: int, *, power: float = 0.75, max_decay: float = 0.9999) -> float:
@@ -107,3 +107,30 @@ def make_lr_scheduler(
         return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
 
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def encoder_grad_norms(policy: nn.Module) -> dict[str, float]:
+    """L2 norm of the gradient reaching each part of a DIPOLE policy (paper Eq. 1).
+
+    The modality-collapse diagnostic: with collapse, the norm of the dominated encoder
+    falls towards 0 while the other's stays up. Call between ``backward`` and the
+    optimizer step. Parts that the policy lacks are left out.
+
+    Returns:
+        ``{"rgb_encoder": ..., "point_encoder": ..., "proprio_encoder": ..., "fusion": ..., "unet": ...}``
+    """
+    encoder = policy.obs_encoder
+    parts = {
+        "rgb_encoder": encoder.rgb_encoder,
+        "point_encoder": encoder.point_encoder,
+        "proprio_encoder": encoder.proprio_encoder,
+        "fusion": encoder.fusion,
+        "unet": policy.unet,
+    }
+    norms = {}
+    for name, module in parts.items():
+        if module is None:
+            continue
+        grads = [p.grad for p in module.parameters() if p.grad is not None]
+        norms[name] = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))) if grads else 0.0
+    return norms
