@@ -11,17 +11,24 @@ Commands: ``python -m dipole_trl.envs.generate`` (demonstrations),
 """
 
 from dipole_trl.envs.base import EXPERT_ACTION_KEY, VARIANTS, TabletopEnv
+from dipole_trl.envs.gym import GYM_IDS, TabletopGymEnv, gym_id, register_envs
 from dipole_trl.envs.make import TASKS, make_base_env, make_env, task_class
 from dipole_trl.envs.randomization import LEVELS, SPLITS
 
+register_envs()
+
 __all__ = [
     "EXPERT_ACTION_KEY",
+    "GYM_IDS",
     "LEVELS",
     "SPLITS",
     "TASKS",
     "VARIANTS",
     "TabletopEnv",
+    "TabletopGymEnv",
+    "gym_id",
     "make_base_env",
     "make_env",
+    "register_envs",
     "task_class",
 ]

@@ -19,6 +19,7 @@ Per-step observation (TensorDict entries, no batch dimension)::
     ("observation", "extrinsics")  float32  [4, 4]      camera-to-world
     ("observation", "proprio")     float32  [9]         EE position, EE quaternion, fingers
     "expert_action"                float32  [9]         only with ``expert=True``
+    "episode_index"                int64    [1]         only with ``expert=True``
     "reward" float32 [1] (1 on success), "done" / "terminated" / "truncated" / "success" bool [1]
 """
 
@@ -52,11 +53,12 @@ from dipole_trl.envs.randomization import (
 from dipole_trl.envs.scene import FINGER_MAX, TABLE_HALF, TABLE_HEIGHT, SceneBuilder, yaw_quat
 from dipole_trl.keys import DEPTH_KEY, EXTRINSICS_KEY, INTRINSICS_KEY, PROPRIO_KEY, RGB_KEY
 
-__all__ = ["TabletopEnv", "EXPERT_ACTION_KEY", "VARIANTS"]
+__all__ = ["TabletopEnv", "EXPERT_ACTION_KEY", "EPISODE_KEY", "VARIANTS", "episode_seed_of"]
 
 logger = logging.getLogger(__name__)
 
 EXPERT_ACTION_KEY = "expert_action"
+EPISODE_KEY = "episode_index"
 # Zero-shot variants (the paper's Table 5); receptacle swaps apply to pick-and-place tasks.
 VARIANTS: tuple[str, ...] = ("bowl", "cup", "drawer", "light", "unseen_region")
 _SURFACE_GEOMS = {
@@ -64,6 +66,11 @@ _SURFACE_GEOMS = {
     "floor": ("floor",),
     "table": ("table_top", "table_leg0", "table_leg1", "table_leg2", "table_leg3"),
 }
+
+
+def episode_seed_of(seed: int, index: int) -> int:
+    """The layout seed of episode ``index`` of the stream seeded with ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, np.uint64)[0] >> 2)
 
 
 class TabletopEnv(EnvBase):
@@ -79,7 +86,13 @@ class TabletopEnv(EnvBase):
         seed: seeds the episode stream (``None``: from entropy); also ``set_seed``.
         variant: a zero-shot variant from ``VARIANTS`` or ``None``.
         render: ``False`` drops the camera entries (fast privileged rollouts).
-        expert: ``True`` adds the scripted expert's next action as ``"expert_action"``.
+        expert: ``True`` adds the scripted expert's next action as ``"expert_action"``
+            and the episode's index as ``"episode_index"`` (int64 [1]).
+        episode_offset: index of the first episode; episode ``k`` of this env has index
+            ``episode_offset + k * episode_stride`` and its layout follows from
+            ``(seed, index)`` alone, so parallel workers and resumed runs can split one
+            seeded stream of episodes without overlap.
+        episode_stride: see ``episode_offset``.
         device: the torch device of the tensordicts.
 
     Raises:
@@ -112,9 +125,17 @@ class TabletopEnv(EnvBase):
         variant: str | None = None,
         render: bool = True,
         expert: bool = False,
+        episode_offset: int = 0,
+        episode_stride: int = 1,
         device: str | torch.device = "cpu",
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
+        if episode_offset < 0 or episode_stride < 1:
+            raise ValueError(
+                f"episode_offset / episode_stride: got {episode_offset} / {episode_stride}, "
+                "expected an offset >= 0 and a stride >= 1"
+            )
+        self.episode_offset, self.episode_stride = int(episode_offset), int(episode_stride)
         self.level, self.split = check_level(level), check_split(split)
         if variant is not None:
             allowed = (
@@ -224,6 +245,7 @@ class TabletopEnv(EnvBase):
         spec = {RGB_KEY[0]: Composite(obs, device=self.device)}
         if self.expert:
             spec[EXPERT_ACTION_KEY] = Unbounded(shape=(9,), dtype=torch.float32, device=self.device)
+            spec[EPISODE_KEY] = Unbounded(shape=(1,), dtype=torch.int64, device=self.device)
         self.observation_spec = Composite(spec, device=self.device)
         low = torch.tensor(
             [-TABLE_HALF - 0.1, -TABLE_HALF - 0.1, TABLE_HEIGHT - 0.05, -1, -1, -1, -1, 0, 0]
@@ -355,7 +377,11 @@ class TabletopEnv(EnvBase):
             RuntimeError: no layout without interpenetration was found in 50 tries.
         """
         if episode_seed is None:
-            episode_seed = int(self._rng.integers(2**62))
+            self.episode_index = self.episode_offset + self._episodes * self.episode_stride
+            self._episodes += 1
+            episode_seed = episode_seed_of(self._seed, self.episode_index)
+        else:
+            self.episode_index = -1
         self.episode_seed = episode_seed
         rng = np.random.default_rng(episode_seed)
         mujoco.mj_resetData(self.model, self.data)
@@ -434,6 +460,7 @@ class TabletopEnv(EnvBase):
             obs[EXTRINSICS_KEY] = torch.from_numpy(self.camera.extrinsics(self.data))
         if self.expert:
             obs[EXPERT_ACTION_KEY] = torch.from_numpy(self.expert_action())
+            obs[EPISODE_KEY] = torch.tensor([self.episode_index], dtype=torch.int64)
         return obs
 
     def _flags(self, success: bool, truncated: bool) -> dict:
@@ -459,7 +486,9 @@ class TabletopEnv(EnvBase):
         return TensorDict(out, batch_size=[], device=self.device)
 
     def _set_seed(self, seed: int | None) -> int | None:
-        self._rng = np.random.default_rng(seed)
+        """Restarts the episode stream: episode ``k`` gets ``episode_seed_of(seed, index_k)``."""
+        self._seed = int(np.random.SeedSequence().entropy % 2**62) if seed is None else int(seed)
+        self._episodes = 0
         return seed
 
     def close(self, *, raise_if_closed: bool = True) -> None:

@@ -43,6 +43,8 @@ def make_base_env(
     variant: str | None = None,
     render: bool = True,
     expert: bool = False,
+    episode_offset: int = 0,
+    episode_stride: int = 1,
     device: str | torch.device = "cpu",
 ) -> TabletopEnv:
     """The bare MuJoCo env (RGB-D, intrinsics, extrinsics, proprio; no point cloud)."""
@@ -55,6 +57,8 @@ def make_base_env(
         variant=variant,
         render=render,
         expert=expert,
+        episode_offset=episode_offset,
+        episode_stride=episode_stride,
         device=device,
     )
 
@@ -69,6 +73,8 @@ def make_env(
     seed: int | None = None,
     variant: str | None = None,
     expert: bool = False,
+    episode_offset: int = 0,
+    episode_stride: int = 1,
     fps_backend: str = "auto",
     device: str | torch.device = "cpu",
 ) -> TransformedEnv:
@@ -87,7 +93,10 @@ def make_env(
         seed: seeds the episode stream and the point sampler (``None``: entropy).
         variant: a zero-shot variant, one of ``VARIANTS`` (``bowl``, ``cup``,
             ``drawer`` for pick tasks; ``light``, ``unseen_region`` for every task).
-        expert: also yield the scripted expert's next action as ``"expert_action"``.
+        expert: also yield the scripted expert's next action as ``"expert_action"`` and
+            the episode index as ``"episode_index"``.
+        episode_offset, episode_stride: which episodes of the seeded stream this env
+            plays (index ``offset + k * stride``; see :class:`TabletopEnv`).
         fps_backend: farthest point sampling backend of :class:`DepthToPointCloud`.
         device: torch device of the tensordicts.
 
@@ -117,6 +126,8 @@ def make_env(
         seed=seed,
         variant=variant,
         expert=expert,
+        episode_offset=episode_offset,
+        episode_stride=episode_stride,
         device=device,
     )
     transform = DepthToPointCloud(

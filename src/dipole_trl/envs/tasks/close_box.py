@@ -24,7 +24,7 @@ class CloseBoxEnv(TabletopEnv):
     :class:`~dipole_trl.envs.base.TabletopEnv`).
 
     Success: the hinge angle is below ``CLOSED_ANGLE`` (0.12 rad, ~7 degrees).
-    The box is placed anywhere in a 40 x 24 cm region with a yaw of +-40 degrees.
+    The box is placed anywhere in a 40 x 24 cm region with any yaw.
     """
 
     TASK = "close_box"
@@ -34,8 +34,12 @@ class CloseBoxEnv(TabletopEnv):
     HALF = (0.09, 0.07, 0.08)  # box half-width (x), half-depth (y), height
     WALL = 0.008
     # (x, y, yaw) of the box in the table frame.
-    PLACEMENT = CellPool("box_pose", low=(-0.2, -0.14, -0.7), high=(0.2, 0.1, 0.7), bins=(4, 4, 2))
-    UNSEEN = ((-0.2, 0.13, -0.7), (0.2, 0.2, 0.7))
+    # Any yaw: with +-40 degrees the mean demonstration replayed blind closed the lid in
+    # 28-48 % of the L0 episodes; the hinge must face every direction for blind replay to fail.
+    PLACEMENT = CellPool(
+        "box_pose", low=(-0.2, -0.14, -math.pi), high=(0.2, 0.1, math.pi), bins=(4, 4, 4)
+    )
+    UNSEEN = ((-0.2, 0.13, -math.pi), (0.2, 0.2, math.pi))
 
     def _build_task(self, scene: SceneBuilder) -> None:
         hx, hy, h = self.HALF

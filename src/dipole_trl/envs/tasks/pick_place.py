@@ -235,15 +235,18 @@ class PickPlaceEnv(TabletopEnv):
         px, py = rx + c * dx - s * dy, ry + s * dx + c * dy
         release_z = rec.height + shape.grasp_z + 0.03
         open_ = shape.opening
+        # carry the object with its long side (the hand's y axis) along the receptacle's x
+        # axis: a bar fits through the drawer's front opening only that way
+        place_yaw = yaw + math.remainder(ryaw + math.pi / 2 - yaw, math.pi)
         return [
             self.waypoint((tx, ty, grasp_z + 0.12), yaw, open_, speed=0.03),
             self.waypoint((tx, ty, grasp_z), yaw, open_, speed=0.02, tol=0.008),
             self.waypoint((tx, ty, grasp_z), yaw, 0.0, hold=5),
             self.waypoint((tx, ty, carry_z), yaw, 0.0, speed=0.025),
-            self.waypoint((px, py, carry_z), yaw, 0.0, speed=0.025),
-            self.waypoint((px, py, release_z), yaw, 0.0, speed=0.02, tol=0.01),
-            self.waypoint((px, py, release_z), yaw, open_, hold=6),
-            self.waypoint((px, py, carry_z), yaw, open_, speed=0.02),
+            self.waypoint((px, py, carry_z), place_yaw, 0.0, speed=0.025),
+            self.waypoint((px, py, release_z), place_yaw, 0.0, speed=0.02, tol=0.01),
+            self.waypoint((px, py, release_z), place_yaw, open_, hold=6),
+            self.waypoint((px, py, carry_z), place_yaw, open_, speed=0.02),
         ]
 
 
