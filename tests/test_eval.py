@@ -1,0 +1,277 @@
+"""Tests of dipole_trl.eval: eval envs with history, collector evaluation, blind replay, tables."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.modules import MultiStepActorWrapper
+
+from dipole_trl import make_policy
+from dipole_trl.envs import make_base_env
+from dipole_trl.eval import (
+    HistoryReader,
+    _run,
+    blind_replay,
+    evaluate,
+    history_key,
+    make_eval_env,
+    mean_action_sequence,
+    plot_success,
+    results_table,
+)
+from dipole_trl.keys import POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY
+
+IMAGE, POINTS, TO, TA = 32, 64, 2, 4
+RESULT_KEYS = {
+    "task",
+    "level",
+    "split",
+    "masked_modality",
+    "trials",
+    "successes",
+    "success_rate",
+    "mean_episode_length",
+    "seconds",
+}
+
+
+def _make_oracle(n_action_steps: int = TA) -> TensorDictModule:
+    """Writes the scripted expert's current action, repeated, as the chunk to execute."""
+
+    def chunk(expert_action):
+        return expert_action.unsqueeze(-2).expand(*expert_action.shape[:-1], n_action_steps, 9).clone()
+
+    return TensorDictModule(chunk, in_keys=["expert_action"], out_keys=["action_chunk"])
+
+
+def _make_tiny_policy():
+    return make_policy(
+        "dipole",
+        action_dim=9,
+        proprio_dim=9,
+        image_size=IMAGE,
+        num_points=POINTS,
+        down_dims=(16, 32, 64),
+        num_inference_steps=2,
+        n_obs_steps=TO,
+        horizon=8,
+        n_action_steps=TA,
+    )
+
+
+def _expert_episode_actions(seed: int, index: int) -> torch.Tensor:
+    """The expert's actions on episode ``index`` of stream ``seed`` (no camera)."""
+    env = make_base_env("close_box", "L0", "iid", render=False, expert=True, seed=seed, episode_offset=index)
+    env.reset_state()
+    actions = []
+    for _ in range(env.MAX_STEPS):
+        a = env.expert_action()
+        actions.append(a)
+        success, truncated = env.step_state(a)
+        if success or truncated:
+            break
+    assert success, "the expert should close the lid"
+    return torch.as_tensor(np.stack(actions))
+
+
+# --------------------------------------------------------------------------- history
+def test_history_pads_at_reset_and_shifts_with_staggered_resets():
+    env = make_eval_env(
+        "close_box", num_envs=2, n_obs_steps=3, image_size=IMAGE, num_points=POINTS, seed=3, expert=True
+    )
+    try:
+        td = env.reset()
+        for key in (RGB_KEY, POINT_CLOUD_KEY, PROPRIO_KEY):
+            hist = td[history_key(key)]
+            assert hist.shape[:2] == (2, 3) and hist.shape[2:] == td[key].shape[1:]
+            assert (hist == td[key].unsqueeze(1)).all(), "reset history repeats the first frame"
+        rollout = env.rollout(
+            45,
+            TensorDictModule(lambda a: a.clone(), in_keys=["expert_action"], out_keys=["action"]),
+            break_when_any_done=False,
+            tensordict=td,
+            auto_reset=False,
+        )
+    finally:
+        env.close()
+    done = rollout["next", "done"].squeeze(-1)
+    first_done = [int(done[i].nonzero()[0]) for i in range(2)]
+    assert first_done[0] != first_done[1], "the test needs sub-envs that reset at different steps"
+    is_init = rollout["is_init"].squeeze(-1)
+    assert is_init[:, 0].all() and is_init[0, first_done[0] + 1] and is_init[1, first_done[1] + 1]
+    for key in (PROPRIO_KEY, RGB_KEY, POINT_CLOUD_KEY):
+        hist, now = rollout[history_key(key)], rollout[key]
+        assert (hist[:, :, -1] == now).all(), "the last history slot is the current frame"
+        for i in range(2):
+            for t in range(1, rollout.shape[1]):
+                if is_init[i, t]:
+                    assert (hist[i, t] == now[i, t].unsqueeze(0)).all(), f"{key} env {i} step {t}"
+                else:
+                    assert (hist[i, t, :-1] == hist[i, t - 1, 1:]).all(), f"{key} env {i} step {t}"
+    # a new episode really started: its first frame differs from the last one before it
+    i, t = 0, first_done[0] + 1
+    assert not torch.equal(rollout[PROPRIO_KEY][i, t], rollout[PROPRIO_KEY][i, t - 1])
+
+
+def test_history_reader_maps_keys_and_passes_others():
+    seen = {}
+
+    def policy_fn(proprio, expert):
+        seen["proprio"], seen["expert"] = proprio.shape, expert.shape
+        return proprio[..., -1:, :]
+
+    module = TensorDictModule(policy_fn, in_keys=[PROPRIO_KEY, "expert_action"], out_keys=["action_chunk"])
+    td = TensorDict(
+        {history_key(PROPRIO_KEY): torch.randn(3, 2, 9), PROPRIO_KEY: torch.randn(3, 9), "expert_action": torch.randn(3, 9)},
+        [3],
+    )
+    out = HistoryReader(module)(td)
+    assert seen == {"proprio": torch.Size([3, 2, 9]), "expert": torch.Size([3, 9])}
+    assert torch.equal(out["action_chunk"], td[history_key(PROPRIO_KEY)][:, -1:])
+    with pytest.raises(KeyError, match="rgb"):
+        HistoryReader(TensorDictModule(lambda x: x, in_keys=[RGB_KEY], out_keys=["action_chunk"]))(td)
+
+
+# --------------------------------------------------------------------------- evaluation
+def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
+    env = make_eval_env(
+        "close_box", num_envs=3, n_obs_steps=TO, image_size=IMAGE, num_points=POINTS, seed=5, expert=True, max_steps=5
+    )
+    try:
+        actor = MultiStepActorWrapper(HistoryReader(_make_oracle()), n_steps=TA)
+        counter = _run(env, actor, num_trials=7, steps_per_batch=4, desc="", progress=False)
+    finally:
+        env.close()
+    assert sorted(counter.success) == list(range(7))
+    # the counted episode k is the env's own episode k: no trial is played twice
+    assert counter.index_seen == {k: k for k in range(7)}
+    assert all(length == 5 for length in counter.length.values())
+
+
+def test_oracle_policy_succeeds_on_close_box():
+    result = evaluate(
+        _make_oracle(),
+        task="close_box",
+        num_trials=6,
+        num_envs=3,
+        n_obs_steps=TO,
+        n_action_steps=TA,
+        image_size=IMAGE,
+        num_points=POINTS,
+        env_kwargs={"expert": True},
+        progress=False,
+    )
+    assert RESULT_KEYS <= set(result)
+    assert result["trials"] == 6
+    assert result["success_rate"] >= 0.8, result
+    assert 10 < result["mean_episode_length"] < 80
+    json.dumps(result)
+
+
+def test_untrained_policy_is_counted_masking_restored_and_video_written(tmp_path):
+    policy = _make_tiny_policy()
+    policy.train()
+    policy.obs_encoder.masked_modality = "none"
+    result = evaluate(
+        policy,
+        task="close_box",
+        num_trials=3,
+        num_envs=2,
+        seed=1,
+        masked_modality="rgb",
+        max_steps=6,
+        video_dir=tmp_path / "videos",
+        num_videos=1,
+        progress=False,
+    )
+    assert policy.obs_encoder.masked_modality == "none" and policy.training
+    assert result["trials"] == 3 and result["masked_modality"] == "rgb"
+    assert 0.0 <= result["success_rate"] <= 1.0 and math.isfinite(result["success_rate"])
+    assert result["mean_episode_length"] == 6  # the lid never closes in 6 steps
+    assert len(result["videos"]) == 1
+    video = tmp_path / "videos" / "close_box_L0_iid_rgb_ep000.mp4"
+    assert video.is_file() and video.stat().st_size > 1000
+    json.dumps(result)
+
+
+def test_masking_needs_an_encoder():
+    with pytest.raises(ValueError, match="obs_encoder"):
+        evaluate(_make_oracle(), task="close_box", num_trials=1, masked_modality="rgb", progress=False)
+    with pytest.raises(ValueError, match="masked_modality"):
+        evaluate(_make_tiny_policy(), task="close_box", num_trials=1, masked_modality="depth", progress=False)
+
+
+@pytest.mark.slow
+def test_parallel_env_matches_serial():
+    kwargs = dict(
+        task="close_box", num_trials=4, num_envs=2, seed=2, n_obs_steps=TO, n_action_steps=TA,
+        image_size=IMAGE, num_points=POINTS, env_kwargs={"expert": True}, progress=False,
+    )
+    results = [evaluate(_make_oracle(), parallel=parallel, **kwargs) for parallel in (False, True)]
+    assert results[0]["successes"] == results[1]["successes"]
+    assert results[0]["mean_episode_length"] == results[1]["mean_episode_length"]
+
+
+# --------------------------------------------------------------------------- blind baseline
+def test_mean_action_sequence_pads_with_last_action_and_normalises_quaternions():
+    a = torch.tensor([[0.0] * 3 + [1.0, 0, 0, 0] + [0.0, 0.0]] * 2)
+    b = torch.tensor([[2.0] * 3 + [0.0, 0, 0, 1.0] + [0.04, 0.04]] * 4)
+    mean = mean_action_sequence([a, b])
+    assert mean.shape == (4, 9)
+    assert torch.allclose(mean[:, :3], torch.ones(4, 3))
+    assert torch.allclose(mean[:, 3:7].norm(dim=-1), torch.ones(4))
+    assert torch.allclose(mean[:, 3], mean[:, 6])
+    with pytest.raises(ValueError, match="Da"):
+        mean_action_sequence([a, torch.zeros(3, 7)])
+
+
+def test_blind_replay_of_a_constructed_sequence():
+    # The expert's own actions on episode 0, replayed open loop on episode 0 (deterministic
+    # physics) close the lid; on episodes 1.. the box sits elsewhere.
+    actions = _expert_episode_actions(seed=7, index=0)
+    result = blind_replay(actions, task="close_box", num_trials=1, num_envs=1, seed=7, progress=False)
+    assert result["policy"] == "blind" and result["successes"] == 1
+    assert result["mean_episode_length"] == len(actions)
+    # a gripper held still never closes it; the buffer path averages its episodes
+    still = actions[:1].expand(5, 9)
+
+    class FakeBuffer:
+        episodes = [0, 1]
+
+        def episode(self, i):
+            return TensorDict({"action": still + 0.0 * i}, [5])
+
+    result = blind_replay(FakeBuffer(), task="close_box", num_trials=3, num_envs=2, seed=7, max_steps=10, progress=False)
+    assert RESULT_KEYS <= set(result)
+    assert (result["trials"], result["successes"], result["mean_episode_length"]) == (3, 0, 10)
+
+
+# --------------------------------------------------------------------------- tables
+def _results():
+    base = dict(task="close_box", level="L0", variant=None)
+    rows = []
+    for split, rates in (("iid", (0.9, 0.5, 0.8)), ("ood", (0.6, 0.3, 0.4))):
+        for masking, rate in zip(("none", "rgb", "point_cloud"), rates):
+            rows.append({**base, "split": split, "masked_modality": masking, "trials": 10, "successes": round(rate * 10), "success_rate": rate})
+        rows.append({**base, "split": split, "masked_modality": "none", "policy": "blind", "trials": 10, "successes": 1, "success_rate": 0.1})
+    return rows
+
+
+def test_results_table_has_a_row_per_split_and_masking_with_blind_beside():
+    table = results_table(_results())
+    lines = table.splitlines()
+    assert len(lines) == 2 + 6
+    assert "| close_box | L0 | ood | rgb | 0.30 | 3 / 10 | 0.10 (1/10) |" in lines
+    assert all(line.endswith("0.10 (1/10) |") for line in lines[2:])
+
+
+def test_plot_success_writes_a_png(tmp_path):
+    path = plot_success(_results(), tmp_path / "plots" / "success.png")
+    with open(path, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
