@@ -1,0 +1,94 @@
+import random
+
+import numpy as np
+import pytest
+import torch
+from _policy_utils import SMALL, make_obs
+
+from dipole_trl import EMA, keys
+from dipole_trl.checkpoint import (
+    CheckpointError,
+    build_policy,
+    get_rng_state,
+    load_checkpoint,
+    load_policy,
+    policy_spec,
+    save_checkpoint,
+    set_rng_state,
+)
+
+
+def _spec():
+    return policy_spec("pc_dp3", action_dim=9, proprio_dim=9, **SMALL)
+
+
+def test_round_trip_rebuilds_the_policy_with_ema_weights(tmp_path):
+    policy = build_policy(_spec())
+    ema = EMA(policy)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(1.0)
+    ema.update(policy)  # decay 0: EMA == shifted policy
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(1.0)
+    path = save_checkpoint(tmp_path / "c.pt", {"policy": _spec(), "model": policy.state_dict(), "ema": ema.state_dict(), "step": 3})
+    assert path.exists() and not list(tmp_path.glob(".*.tmp"))
+    restored = load_policy(path)
+    assert not restored.training
+    for a, b in zip(restored.parameters(), ema.module.parameters()):
+        assert torch.equal(a, b)
+    raw = load_policy(path, ema=False)
+    for a, b in zip(raw.parameters(), policy.parameters()):
+        assert torch.equal(a, b)
+    torch.manual_seed(0)
+    out = restored(make_obs((2,)))[keys.ACTION_CHUNK_KEY]
+    assert out.shape == (2, 4, 9) and torch.isfinite(out).all()
+
+
+def test_rng_state_round_trip(tmp_path):
+    torch.manual_seed(1), np.random.seed(1), random.seed(1)
+    state = get_rng_state()
+    expected = (torch.rand(3), np.random.rand(3), random.random())
+    save_checkpoint(tmp_path / "r.pt", {"rng": state})
+    torch.manual_seed(9), np.random.seed(9), random.seed(9)
+    set_rng_state(load_checkpoint(tmp_path / "r.pt")["rng"])
+    assert torch.equal(torch.rand(3), expected[0])
+    assert np.array_equal(np.random.rand(3), expected[1]) and random.random() == expected[2]
+
+
+def test_corrupt_partial_and_foreign_files_are_refused(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", {"policy": _spec(), "model": build_policy(_spec()).state_dict()})
+    data = path.read_bytes()
+    (tmp_path / "partial.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="partial.pt is corrupt or partial"):
+        load_checkpoint(tmp_path / "partial.pt")
+    (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="corrupt or partial"):
+        load_checkpoint(tmp_path / "garbage.pt")
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="is not a dipole_trl checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_mismatched_checkpoint_is_refused(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", {"policy": _spec()})
+    other = policy_spec("dipole", action_dim=9, proprio_dim=9, **SMALL)
+    with pytest.raises(CheckpointError, match="does not match this run: 'policy' is .*pc_dp3.* in the checkpoint and .*'dipole'"):
+        load_checkpoint(path, expect={"policy": other})
+    assert load_checkpoint(path, expect={"policy": _spec()})["policy"]["name"] == "pc_dp3"
+
+
+def test_failed_write_keeps_the_previous_checkpoint(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", {"step": 1})
+
+    class Unpicklable:
+        def __reduce__(self):
+            raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        save_checkpoint(path, {"step": 2, "bad": Unpicklable()})
+    assert load_checkpoint(path)["step"] == 1
+    assert not list(tmp_path.glob(".*.tmp"))

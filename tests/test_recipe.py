@@ -1,0 +1,101 @@
+"""The recipe as a user runs it: subprocesses of recipes/offline_dipole.py, smoke preset."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "offline_dipole.py"
+
+
+def _run(*args, cwd=None, check=True, module=None):
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, *(["-m", module] if module else []), *map(str, args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd or ROOT, timeout=900)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}")
+    return proc
+
+
+def _losses(run: Path) -> dict[int, float]:
+    # a resumed run appends to the same CSV; the last value of a step is the one that counts
+    with open(run / "logs" / "train" / "scalars" / "loss.csv") as f:
+        return {int(step): float(value) for step, value in csv.reader(f)}
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("demos")
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(data_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval")
+    return out
+
+
+def test_training_writes_checkpoints_and_logs(uninterrupted):
+    assert (uninterrupted / "checkpoint.pt").exists()
+    assert sorted(p.name for p in (uninterrupted / "checkpoints").glob("*.pt")) == ["step_00000005.pt", "step_00000010.pt"]
+    losses = _losses(uninterrupted)
+    assert sorted(losses) == list(range(1, 11))
+    assert all(0 < v < 10 for v in losses.values())
+    scalars = {p.stem for p in (uninterrupted / "logs" / "train" / "scalars").glob("*.csv")}
+    assert {"loss", "lr", "time_data_s", "time_step_s"} <= scalars
+    grads = {p.stem for p in (uninterrupted / "logs" / "train" / "scalars" / "grad_norm").glob("*.csv")}
+    assert grads == {"rgb_encoder", "point_encoder", "proprio_encoder", "fusion", "unet"}
+    summary = json.loads((uninterrupted / "train_summary.json").read_text())
+    assert summary["steps"] == 10
+
+
+def test_resume_continues_exactly(uninterrupted, data_dir, tmp_path):
+    out = tmp_path / "resumed"
+    stopped = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--stop-at-step", "5")
+    assert '"stopped_at_step": 5' in stopped.stdout
+    assert not (out / "checkpoint.pt").exists()
+    resumed = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--resume")
+    assert '"step": 5' in resumed.stdout
+    assert _losses(out) == _losses(uninterrupted)  # bit for bit, every step
+
+
+def test_corrupt_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
+    out = tmp_path / "corrupt"
+    (out / "checkpoints").mkdir(parents=True)
+    good = (uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes()
+    (out / "checkpoints" / "step_00000005.pt").write_bytes(good[: len(good) // 3])
+    proc = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--resume", check=False)
+    assert proc.returncode != 0
+    assert "step_00000005.pt is corrupt or partial" in proc.stderr
+
+
+def test_mismatched_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
+    out = tmp_path / "mismatch"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "step_00000005.pt").write_bytes((uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes())
+    proc = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--resume",
+                "--model", "pc_dp3", check=False)
+    assert proc.returncode != 0
+    assert "does not match this run: 'policy'" in proc.stderr
+
+
+def test_ddp_two_cpu_ranks_stay_in_sync(uninterrupted, data_dir, tmp_path):
+    out = tmp_path / "ddp"
+    _run("--nproc_per_node=2", RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval",
+         module="torch.distributed.run")
+    summary = json.loads((out / "train_summary.json").read_text())
+    assert summary["ranks"] == 2 and summary["ranks_in_sync"] is True
+    assert len(summary["param_checksums"]) == 2
+    # and the ranks really saw different data: a single process ends elsewhere
+    single = json.loads((uninterrupted / "train_summary.json").read_text())
+    assert summary["final_loss"] != single["final_loss"]
+
+
+def test_bad_flags_are_named():
+    proc = _run(RECIPE, "--preset", "fast", check=False)
+    assert proc.returncode != 0 and "--preset: got 'fast', expected one of ['paper', 'quick', 'smoke']" in proc.stderr
