@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import doctest
 import json
 import math
 
@@ -16,7 +17,6 @@ from dipole_trl import make_policy
 from dipole_trl.envs import make_base_env
 from dipole_trl.eval import (
     HistoryReader,
-    _run,
     blind_replay,
     evaluate,
     history_key,
@@ -25,6 +25,7 @@ from dipole_trl.eval import (
     plot_success,
     results_table,
 )
+from dipole_trl.evaluation.rollout import _run
 from dipole_trl.keys import POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY
 
 IMAGE, POINTS, TO, TA = 32, 64, 2, 4
@@ -45,7 +46,9 @@ def _make_oracle(n_action_steps: int = TA) -> TensorDictModule:
     """Writes the scripted expert's current action, repeated, as the chunk to execute."""
 
     def chunk(expert_action):
-        return expert_action.unsqueeze(-2).expand(*expert_action.shape[:-1], n_action_steps, 9).clone()
+        return (
+            expert_action.unsqueeze(-2).expand(*expert_action.shape[:-1], n_action_steps, 9).clone()
+        )
 
     return TensorDictModule(chunk, in_keys=["expert_action"], out_keys=["action_chunk"])
 
@@ -67,7 +70,9 @@ def _make_tiny_policy():
 
 def _expert_episode_actions(seed: int, index: int) -> torch.Tensor:
     """The expert's actions on episode ``index`` of stream ``seed`` (no camera)."""
-    env = make_base_env("close_box", "L0", "iid", render=False, expert=True, seed=seed, episode_offset=index)
+    env = make_base_env(
+        "close_box", "L0", "iid", render=False, expert=True, seed=seed, episode_offset=index
+    )
     env.reset_state()
     actions = []
     for _ in range(env.MAX_STEPS):
@@ -83,7 +88,13 @@ def _expert_episode_actions(seed: int, index: int) -> torch.Tensor:
 # --------------------------------------------------------------------------- history
 def test_history_pads_at_reset_and_shifts_with_staggered_resets():
     env = make_eval_env(
-        "close_box", num_envs=2, n_obs_steps=3, image_size=IMAGE, num_points=POINTS, seed=3, expert=True
+        "close_box",
+        num_envs=2,
+        n_obs_steps=3,
+        image_size=IMAGE,
+        num_points=POINTS,
+        seed=3,
+        expert=True,
     )
     try:
         td = env.reset()
@@ -126,22 +137,37 @@ def test_history_reader_maps_keys_and_passes_others():
         seen["proprio"], seen["expert"] = proprio.shape, expert.shape
         return proprio[..., -1:, :]
 
-    module = TensorDictModule(policy_fn, in_keys=[PROPRIO_KEY, "expert_action"], out_keys=["action_chunk"])
+    module = TensorDictModule(
+        policy_fn, in_keys=[PROPRIO_KEY, "expert_action"], out_keys=["action_chunk"]
+    )
     td = TensorDict(
-        {history_key(PROPRIO_KEY): torch.randn(3, 2, 9), PROPRIO_KEY: torch.randn(3, 9), "expert_action": torch.randn(3, 9)},
+        {
+            history_key(PROPRIO_KEY): torch.randn(3, 2, 9),
+            PROPRIO_KEY: torch.randn(3, 9),
+            "expert_action": torch.randn(3, 9),
+        },
         [3],
     )
     out = HistoryReader(module)(td)
     assert seen == {"proprio": torch.Size([3, 2, 9]), "expert": torch.Size([3, 9])}
     assert torch.equal(out["action_chunk"], td[history_key(PROPRIO_KEY)][:, -1:])
     with pytest.raises(KeyError, match="rgb"):
-        HistoryReader(TensorDictModule(lambda x: x, in_keys=[RGB_KEY], out_keys=["action_chunk"]))(td)
+        HistoryReader(TensorDictModule(lambda x: x, in_keys=[RGB_KEY], out_keys=["action_chunk"]))(
+            td
+        )
 
 
 # --------------------------------------------------------------------------- evaluation
 def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
     env = make_eval_env(
-        "close_box", num_envs=3, n_obs_steps=TO, image_size=IMAGE, num_points=POINTS, seed=5, expert=True, max_steps=5
+        "close_box",
+        num_envs=3,
+        n_obs_steps=TO,
+        image_size=IMAGE,
+        num_points=POINTS,
+        seed=5,
+        expert=True,
+        max_steps=5,
     )
     try:
         actor = MultiStepActorWrapper(HistoryReader(_make_oracle()), n_steps=TA)
@@ -152,6 +178,24 @@ def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
     # the counted episode k is the env's own episode k: no trial is played twice
     assert counter.index_seen == {k: k for k in range(7)}
     assert all(length == 5 for length in counter.length.values())
+    # a stream shifted by an extra reset is refused, not silently counted
+    env = make_eval_env(
+        "close_box",
+        num_envs=2,
+        n_obs_steps=TO,
+        image_size=IMAGE,
+        num_points=POINTS,
+        seed=5,
+        expert=True,
+        max_steps=3,
+    )
+    try:
+        env.reset()
+        actor = MultiStepActorWrapper(HistoryReader(_make_oracle()), n_steps=TA)
+        with pytest.raises(RuntimeError, match="episode 0 was expected"):
+            _run(env, actor, num_trials=2, steps_per_batch=4, desc="", progress=False)
+    finally:
+        env.close()
 
 
 def test_oracle_policy_succeeds_on_close_box():
@@ -202,16 +246,32 @@ def test_untrained_policy_is_counted_masking_restored_and_video_written(tmp_path
 
 def test_masking_needs_an_encoder():
     with pytest.raises(ValueError, match="obs_encoder"):
-        evaluate(_make_oracle(), task="close_box", num_trials=1, masked_modality="rgb", progress=False)
+        evaluate(
+            _make_oracle(), task="close_box", num_trials=1, masked_modality="rgb", progress=False
+        )
     with pytest.raises(ValueError, match="masked_modality"):
-        evaluate(_make_tiny_policy(), task="close_box", num_trials=1, masked_modality="depth", progress=False)
+        evaluate(
+            _make_tiny_policy(),
+            task="close_box",
+            num_trials=1,
+            masked_modality="depth",
+            progress=False,
+        )
 
 
 @pytest.mark.slow
 def test_parallel_env_matches_serial():
     kwargs = dict(
-        task="close_box", num_trials=4, num_envs=2, seed=2, n_obs_steps=TO, n_action_steps=TA,
-        image_size=IMAGE, num_points=POINTS, env_kwargs={"expert": True}, progress=False,
+        task="close_box",
+        num_trials=4,
+        num_envs=2,
+        seed=2,
+        n_obs_steps=TO,
+        n_action_steps=TA,
+        image_size=IMAGE,
+        num_points=POINTS,
+        env_kwargs={"expert": True},
+        progress=False,
     )
     results = [evaluate(_make_oracle(), parallel=parallel, **kwargs) for parallel in (False, True)]
     assert results[0]["successes"] == results[1]["successes"]
@@ -235,7 +295,9 @@ def test_blind_replay_of_a_constructed_sequence():
     # The expert's own actions on episode 0, replayed open loop on episode 0 (deterministic
     # physics) close the lid; on episodes 1.. the box sits elsewhere.
     actions = _expert_episode_actions(seed=7, index=0)
-    result = blind_replay(actions, task="close_box", num_trials=1, num_envs=1, seed=7, progress=False)
+    result = blind_replay(
+        actions, task="close_box", num_trials=1, num_envs=1, seed=7, progress=False
+    )
     assert result["policy"] == "blind" and result["successes"] == 1
     assert result["mean_episode_length"] == len(actions)
     # a gripper held still never closes it; the buffer path averages its episodes
@@ -247,7 +309,15 @@ def test_blind_replay_of_a_constructed_sequence():
         def episode(self, i):
             return TensorDict({"action": still + 0.0 * i}, [5])
 
-    result = blind_replay(FakeBuffer(), task="close_box", num_trials=3, num_envs=2, seed=7, max_steps=10, progress=False)
+    result = blind_replay(
+        FakeBuffer(),
+        task="close_box",
+        num_trials=3,
+        num_envs=2,
+        seed=7,
+        max_steps=10,
+        progress=False,
+    )
     assert RESULT_KEYS <= set(result)
     assert (result["trials"], result["successes"], result["mean_episode_length"]) == (3, 0, 10)
 
@@ -257,9 +327,28 @@ def _results():
     base = dict(task="close_box", level="L0", variant=None)
     rows = []
     for split, rates in (("iid", (0.9, 0.5, 0.8)), ("ood", (0.6, 0.3, 0.4))):
-        for masking, rate in zip(("none", "rgb", "point_cloud"), rates):
-            rows.append({**base, "split": split, "masked_modality": masking, "trials": 10, "successes": round(rate * 10), "success_rate": rate})
-        rows.append({**base, "split": split, "masked_modality": "none", "policy": "blind", "trials": 10, "successes": 1, "success_rate": 0.1})
+        for masking, rate in zip(("none", "rgb", "point_cloud"), rates, strict=True):
+            rows.append(
+                {
+                    **base,
+                    "split": split,
+                    "masked_modality": masking,
+                    "trials": 10,
+                    "successes": round(rate * 10),
+                    "success_rate": rate,
+                }
+            )
+        rows.append(
+            {
+                **base,
+                "split": split,
+                "masked_modality": "none",
+                "policy": "blind",
+                "trials": 10,
+                "successes": 1,
+                "success_rate": 0.1,
+            }
+        )
     return rows
 
 
@@ -275,3 +364,12 @@ def test_plot_success_writes_a_png(tmp_path):
     path = plot_success(_results(), tmp_path / "plots" / "success.png")
     with open(path, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("module", ["env", "rollout", "blind", "report"])
+def test_docstring_examples_run(module):
+    import importlib
+
+    mod = importlib.import_module(f"dipole_trl.evaluation.{module}")
+    failed, attempted = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert attempted > 0 and failed == 0

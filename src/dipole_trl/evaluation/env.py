@@ -1,0 +1,276 @@
+"""Batched evaluation envs: disjoint episodes of one seeded stream, with observation history.
+
+:func:`make_eval_env` steps ``K`` benchmark envs as one batch; sub-env ``i`` plays
+episodes ``i, i + K, i + 2K, ...`` of the stream seeded with ``seed``. For every
+observation the policy reads, TorchRL's ``CatFrames`` keeps the last ``To`` frames at
+``("history", name)`` ``[K, To, ...]``, padded at reset by repeating the first frame
+(Diffusion Policy's convention)::
+
+    env step         reset   1      2      3     (To = 3)
+    history slot 0    o0     o0     o0     o1
+    history slot 1    o0     o0     o1     o2
+    history slot 2    o0     o1     o2     o3    = ("observation", name), the current frame
+
+Why a new key: ``CatFrames`` writing the history in place (out key = in key) crashes on
+a batched env whose sub-envs reset at different steps. :class:`HistoryReader` is the
+thin key mapping that hands a policy its ``in_keys`` (``("observation", name)``
+``[*B, To, ...]``) from those entries.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.envs import (
+    CatFrames,
+    Compose,
+    EnvBase,
+    ExcludeTransform,
+    InitTracker,
+    ParallelEnv,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+    UnsqueezeTransform,
+)
+
+from dipole_trl.envs import make_base_env, make_env
+from dipole_trl.keys import OBS_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
+
+__all__ = [
+    "EVAL_SEED",
+    "HISTORY_KEY",
+    "HISTORY_CANDIDATES",
+    "STEP_COUNT_KEY",
+    "HistoryReader",
+    "history_key",
+    "make_eval_env",
+]
+
+#: The default seed of evaluation episodes; demonstrations are generated with seed 0, and
+#: episode ``k`` of seed ``s`` has layout seed ``SeedSequence([s, k])``: the streams differ.
+EVAL_SEED = 10_000
+#: Root of the stacked observation history written by :func:`make_eval_env`.
+HISTORY_KEY = "history"
+#: Observations stacked by default (those present in the env are kept).
+HISTORY_CANDIDATES: tuple[NestedKey, ...] = (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY)
+#: Steps since the episode's reset, int64 ``[K, 1]`` (TorchRL's ``StepCounter``).
+STEP_COUNT_KEY = "step_count"
+_STAGING_KEY = "_history_frame"  # one-frame [1, ...] copies that CatFrames concatenates
+
+
+def history_key(key: NestedKey) -> NestedKey:
+    """Where :func:`make_eval_env` writes the history of an observation key.
+
+    Examples:
+        >>> history_key(("observation", "rgb"))
+        ('history', 'rgb')
+    """
+    key = (key,) if isinstance(key, str) else tuple(key)
+    return (HISTORY_KEY, *(key[1:] if key[0] == OBS_KEY and len(key) > 1 else key))
+
+
+def _make_sub_env(
+    task: str,
+    level: str,
+    split: str,
+    *,
+    image_size: int,
+    num_points: int,
+    seed: int,
+    variant: str | None,
+    episode_offset: int,
+    episode_stride: int,
+    render: bool,
+    expert: bool,
+    device: str | torch.device,
+) -> EnvBase:
+    """One sub-env (module level, so that ``ParallelEnv`` workers can pickle it)."""
+    common = dict(
+        seed=seed,
+        variant=variant,
+        expert=expert,
+        episode_offset=episode_offset,
+        episode_stride=episode_stride,
+        device=device,
+    )
+    if render:
+        env = make_env(task, level, split, image_size=image_size, num_points=num_points, **common)
+    else:  # no camera at all: the blind baseline observes nothing
+        env = make_base_env(task, level, split, render=False, image_size=image_size, **common)
+    return env
+
+
+def _history_transforms(env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: int) -> list:
+    """UnsqueezeTransform + CatFrames per key: ``[*B, ...]`` -> ``("history", name) [*B, To, ...]``."""
+    spec = env.observation_spec
+    out, staged = [], []
+    for key in keys:
+        dim = -(spec[key].ndim - env.batch_dims + 1)  # stack before the frame's own dims
+        frame = (_STAGING_KEY, *history_key(key)[1:])
+        staged.append(frame)
+        out.append(UnsqueezeTransform(dim, in_keys=[key], out_keys=[frame]))
+        out.append(
+            CatFrames(
+                n_obs_steps, dim=dim, in_keys=[frame], out_keys=[history_key(key)], padding="same"
+            )
+        )
+    if staged:
+        out.append(ExcludeTransform(*staged))
+    return out
+
+
+def make_eval_env(
+    task: str,
+    level: str = "L0",
+    split: str = "iid",
+    *,
+    num_envs: int = 10,
+    n_obs_steps: int = 2,
+    image_size: int = 84,
+    num_points: int = 512,
+    seed: int = EVAL_SEED,
+    parallel: bool = False,
+    variant: str | None = None,
+    history_keys: Sequence[NestedKey] | None = None,
+    max_steps: int | None = None,
+    render: bool = True,
+    expert: bool = False,
+    device: str | torch.device = "cpu",
+) -> TransformedEnv:
+    """A batch of ``num_envs`` benchmark envs playing disjoint episodes, with observation history.
+
+    Sub-env ``i`` is ``make_env(task, level, split, seed=seed, episode_offset=i,
+    episode_stride=num_envs)``: it plays episodes ``i, i + K, i + 2K, ...`` of the seeded
+    stream, so the batch plays episodes ``0, 1, 2, ...`` without repeating one, whatever
+    order they finish in. Transforms on the batch: :class:`~torchrl.envs.InitTracker`
+    (``"is_init"``, for :class:`~torchrl.modules.MultiStepActorWrapper`),
+    :class:`~torchrl.envs.StepCounter` (``"step_count"``, truncation at ``max_steps``),
+    and for every history key a :class:`~torchrl.envs.CatFrames` stacking the last
+    ``To`` frames at ``history_key(key)``; at reset the history repeats the first frame
+    (Diffusion Policy's convention)::
+
+        ("observation", "rgb")          uint8    [K, 3, H, W]     the current frame
+        ("history", "rgb")              uint8    [K, To, 3, H, W] frames t-To+1 .. t
+        ("history", "point_cloud")      float32  [K, To, N, 3]
+        ("history", "proprio")          float32  [K, To, 9]
+        "is_init", "step_count", "done", "success", ...          [K, 1]
+
+    Args:
+        task, level, split: as in :func:`dipole_trl.envs.make_env`.
+
+    Keyword Args:
+        num_envs: ``K`` sub-envs.
+        n_obs_steps: ``To`` frames of history (the policy's ``n_obs_steps``).
+        image_size, num_points: observation sizes (the policy's).
+        seed: seeds the episode stream (default :data:`EVAL_SEED`).
+        parallel: ``ParallelEnv`` (one process per sub-env; scripts need an
+            ``if __name__ == "__main__":`` guard) instead of ``SerialEnv``.
+        variant: a zero-shot variant of :data:`dipole_trl.envs.VARIANTS`.
+        history_keys: observations to stack (default: those of
+            :data:`HISTORY_CANDIDATES` that the env yields).
+        max_steps: truncate episodes after this many steps (default: the task's own
+            ``MAX_STEPS``).
+        render: ``False`` builds camera-less envs (proprio only; the blind baseline).
+        expert: also yield ``"expert_action"`` and ``"episode_index"``.
+        device: torch device of the envs.
+
+    Examples:
+        >>> env = make_eval_env("close_box", num_envs=2, n_obs_steps=2, image_size=32,
+        ...                     num_points=64)
+        >>> td = env.reset()
+        >>> td["history", "rgb"].shape
+        torch.Size([2, 2, 3, 32, 32])
+        >>> bool((td["history", "rgb"][:, 0] == td["history", "rgb"][:, 1]).all())
+        True
+    """
+    if num_envs < 1 or n_obs_steps < 1:
+        raise ValueError(
+            f"num_envs / n_obs_steps: got {num_envs} / {n_obs_steps}, expected both >= 1"
+        )
+    factories = [
+        functools.partial(
+            _make_sub_env,
+            task,
+            level,
+            split,
+            image_size=image_size,
+            num_points=num_points,
+            seed=seed,
+            variant=variant,
+            episode_offset=i,
+            episode_stride=num_envs,
+            render=render,
+            expert=expert,
+            device=device,
+        )
+        for i in range(num_envs)
+    ]
+    batched = (ParallelEnv if parallel else SerialEnv)(num_envs, factories)
+    spec = batched.observation_spec
+    if history_keys is None:
+        history_keys = [k for k in HISTORY_CANDIDATES if k in spec.keys(True, True)]
+    else:
+        missing = [k for k in history_keys if k not in spec.keys(True, True)]
+        if missing:
+            present = sorted(str(k) for k in spec.keys(True, True))
+            raise KeyError(
+                f"history_keys {missing} are not observations of the env; it has {present}"
+            )
+    transforms = [InitTracker(), StepCounter(max_steps)]
+    transforms += _history_transforms(batched, list(history_keys), n_obs_steps)
+    return TransformedEnv(batched, Compose(*transforms))
+
+
+class HistoryReader(TensorDictModuleBase):
+    """Calls a policy on the history entries of :func:`make_eval_env`: the key mapping.
+
+    Each ``in_key`` of ``policy`` is read from ``history_key(in_key)`` when the input
+    holds it (``("observation", "rgb")`` <- ``("history", "rgb")``, ``[*B, To, ...]``),
+    otherwise from ``in_key`` itself; the policy's ``out_keys`` are written back into
+    the input.
+
+    Args:
+        policy: a TensorDict module with ``in_keys`` and ``out_keys``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> last = TensorDictModule(lambda x: x[:, -1:], in_keys=[("observation", "proprio")],
+        ...                         out_keys=["action_chunk"])
+        >>> td = TensorDict({("history", "proprio"): torch.arange(6.).view(1, 2, 3)}, [1])
+        >>> HistoryReader(last)(td)["action_chunk"]
+        tensor([[[3., 4., 5.]]])
+    """
+
+    def __init__(self, policy: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.policy = policy
+        self.in_keys = [history_key(k) for k in policy.in_keys] + list(policy.in_keys)
+        self.out_keys = list(policy.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        inputs = {}
+        for key in self.policy.in_keys:
+            value = tensordict.get(history_key(key), default=None)
+            if value is None:
+                value = tensordict.get(key, default=None)
+            if value is None:
+                present = sorted(str(k) for k in tensordict.keys(True, True))
+                raise KeyError(
+                    f"the policy reads {key!r}: neither {history_key(key)!r} nor {key!r} is in "
+                    f"the env output, which holds {present}"
+                )
+            inputs[key] = value
+        out = self.policy(
+            TensorDict(inputs, batch_size=tensordict.batch_size, device=tensordict.device)
+        )
+        for key in self.policy.out_keys:
+            tensordict.set(key, out.get(key))
+        return tensordict

@@ -1,0 +1,338 @@
+"""Closed-loop evaluation of a policy through a TorchRL collector, counting exact trials.
+
+:func:`evaluate` steps :func:`~dipole_trl.evaluation.env.make_eval_env`'s batch with a
+:class:`~torchrl.collectors.Collector`; :class:`~torchrl.modules.MultiStepActorWrapper`
+executes each predicted ``"action_chunk"`` ``[*B, Ta, Da]`` one action per step. Episode
+``k`` of the stream is sub-env ``k mod K``'s ``k // K``-th episode; episodes
+``0 .. num_trials - 1`` are counted, each once, at their first done, whichever sub-env
+finishes first, so the set of trials depends only on ``seed`` and ``num_trials``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+from torchrl.modules import MultiStepActorWrapper
+from tqdm import tqdm
+
+from dipole_trl.envs.base import EPISODE_KEY
+from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, HistoryReader, make_eval_env
+from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY, RGB_KEY
+from dipole_trl.modules.condition import MaskedModality
+
+__all__ = ["MaskedModality", "evaluate"]
+
+logger = logging.getLogger(__name__)
+
+_VIDEO_FPS = 20  # the tasks' control rate (CONTROL_DT = 0.05 s)
+
+
+class _EpisodeCounter:
+    """Counts episodes ``0 .. num_trials - 1`` of the stream from collector batches ``[K, T]``.
+
+    Sub-env ``i``'s ``k``-th episode is episode ``i + k K``; it is counted at its first
+    done, once. The first ``num_videos`` episodes also keep their RGB frames.
+    """
+
+    def __init__(self, num_envs: int, num_trials: int, *, num_videos: int = 0, rgb_key=RGB_KEY):
+        self.num_envs, self.num_trials, self.num_videos = num_envs, num_trials, num_videos
+        self.rgb_key = rgb_key
+        self.played = [0] * num_envs  # episodes finished by each sub-env
+        self.success: dict[int, bool] = {}
+        self.length: dict[int, int] = {}
+        self.index_seen: dict[int, int] = {}  # the env's own "episode_index", when it has one
+        self.frames: dict[int, list[np.ndarray]] = {}
+        self.videos: dict[int, np.ndarray] = {}  # finished episodes' [L + 1, H, W, 3]
+
+    @property
+    def finished(self) -> bool:
+        return len(self.success) >= self.num_trials
+
+    def episode_of(self, env: int) -> int:
+        return env + self.played[env] * self.num_envs
+
+    def update(self, batch: TensorDictBase) -> int:
+        """Reads one batch; returns how many new episodes were counted."""
+        done = batch.get(("next", "done")).reshape(self.num_envs, -1).cpu().numpy()
+        success = batch.get(("next", "success")).reshape(self.num_envs, -1).cpu().numpy()
+        steps = batch.get(("next", STEP_COUNT_KEY)).reshape(self.num_envs, -1).cpu().numpy()
+        record = self.num_videos > 0 and any(
+            self.episode_of(i) < self.num_videos for i in range(self.num_envs)
+        )
+        rgb = batch.get(self.rgb_key, default=None) if record else None
+        next_rgb = batch.get(("next", *self.rgb_key), default=None) if record else None
+        index = batch.get(EPISODE_KEY, default=None)
+        index = None if index is None else index.reshape(self.num_envs, -1).cpu().numpy()
+        new = 0
+        for i in range(self.num_envs):
+            for t in range(done.shape[1]):
+                episode = self.episode_of(i)
+                if rgb is not None and episode < self.num_videos:
+                    self.frames.setdefault(episode, []).append(rgb[i, t].permute(1, 2, 0).numpy())
+                if not done[i, t]:
+                    continue
+                if rgb is not None and episode in self.frames:
+                    self.frames[episode].append(next_rgb[i, t].permute(1, 2, 0).numpy())
+                    self.videos[episode] = np.stack(self.frames.pop(episode))
+                if episode < self.num_trials and episode not in self.success:
+                    self.success[episode] = bool(success[i, t])
+                    self.length[episode] = int(steps[i, t])
+                    if index is not None:  # the env tells its own episode index: check it
+                        self.index_seen[episode] = int(index[i, t])
+                        if self.index_seen[episode] != episode:
+                            raise RuntimeError(
+                                f"sub-env {i} played episode {self.index_seen[episode]} where "
+                                f"episode {episode} was expected: was the env reset before the "
+                                "collector started, or built without episode_offset/stride?"
+                            )
+                    new += 1
+                self.played[i] += 1
+        return new
+
+    def summary(self) -> dict[str, Any]:
+        episodes = sorted(self.success)[: self.num_trials]
+        successes = sum(self.success[e] for e in episodes)
+        return {
+            "trials": len(episodes),
+            "successes": int(successes),
+            "success_rate": successes / max(len(episodes), 1),
+            "mean_episode_length": float(np.mean([self.length[e] for e in episodes]))
+            if episodes
+            else 0.0,
+        }
+
+
+def _run(
+    env: EnvBase,
+    actor: TensorDictModuleBase,
+    *,
+    num_trials: int,
+    steps_per_batch: int,
+    desc: str,
+    progress: bool,
+    num_videos: int = 0,
+    policy_device: torch.device | None = None,
+) -> _EpisodeCounter:
+    """Steps ``env`` with ``actor`` through a Collector until ``num_trials`` episodes are counted."""
+    counter = _EpisodeCounter(env.batch_size[0], num_trials, num_videos=num_videos)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=env.batch_size.numel() * steps_per_batch,
+        total_frames=-1,
+        policy_device=policy_device,
+        env_device=env.device,
+        storing_device="cpu",
+        traj_format=None,
+        auto_register_policy_transforms=False,
+    )
+    bar = tqdm(total=num_trials, desc=desc, unit="ep", disable=not progress, dynamic_ncols=True)
+    try:
+        for batch in collector:
+            bar.update(counter.update(batch))
+            if counter.success:
+                bar.set_postfix(
+                    success=f"{sum(counter.success.values()) / len(counter.success):.2f}"
+                )
+            if counter.finished and len(counter.videos) >= min(num_videos, num_trials):
+                break
+    finally:
+        bar.close()
+        collector.shutdown(close_env=False)
+    return counter
+
+
+def _write_videos(
+    videos: Mapping[int, np.ndarray], video_dir: str | os.PathLike, stem: str
+) -> list[str]:
+    try:
+        import imageio.v2 as imageio
+        import imageio_ffmpeg  # noqa: F401  (the mp4 writer's backend)
+    except ImportError as err:  # pragma: no cover
+        raise ImportError(
+            "writing mp4 videos needs imageio and imageio-ffmpeg: pip install imageio-ffmpeg"
+        ) from err
+    Path(video_dir).mkdir(parents=True, exist_ok=True)
+    paths = []
+    for episode, frames in sorted(videos.items()):
+        path = str(Path(video_dir) / f"{stem}_ep{episode:03d}.mp4")
+        imageio.mimwrite(path, frames, fps=_VIDEO_FPS, macro_block_size=1)
+        paths.append(path)
+    return paths
+
+
+def _policy_device(module: torch.nn.Module) -> torch.device | None:
+    param = next(iter(module.parameters()), None)
+    return None if param is None else param.device
+
+
+def evaluate(
+    policy: TensorDictModuleBase,
+    *,
+    task: str,
+    level: str = "L0",
+    split: str = "iid",
+    num_trials: int = 100,
+    num_envs: int = 10,
+    seed: int = EVAL_SEED,
+    masked_modality: MaskedModality = "none",
+    parallel: bool = False,
+    video_dir: str | os.PathLike | None = None,
+    num_videos: int = 0,
+    progress: bool = True,
+    max_steps: int | None = None,
+    variant: str | None = None,
+    n_obs_steps: int | None = None,
+    n_action_steps: int | None = None,
+    image_size: int | None = None,
+    num_points: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Success rate of ``policy`` over episodes ``0 .. num_trials - 1`` of a seeded stream.
+
+    The policy runs closed loop through a TorchRL :class:`~torchrl.collectors.Collector`
+    on :func:`make_eval_env`'s batch; :class:`~torchrl.modules.MultiStepActorWrapper`
+    executes the ``n_action_steps`` actions of each ``"action_chunk"`` ``[*B, Ta, Da]``
+    one per step and calls the policy again when they run out or a sub-env resets.
+    Each episode counts once, at its first done; success is its ``"success"`` flag there.
+    During the run the policy is in eval mode, ``policy.obs_encoder.masked_modality``
+    is ``masked_modality``, and torch's RNG is forked and seeded with ``seed``; all
+    three are restored afterwards.
+
+    Args:
+        policy: a :class:`~dipole_trl.policy.DiffusionPolicy`, or any TensorDict module
+            writing ``"action_chunk"`` ``[*B, Ta, Da]`` from the keys it reads
+            (observation keys come from the history, see :class:`HistoryReader`).
+
+    Keyword Args:
+        task, level, split: the benchmark cell.
+        num_trials: episodes counted.
+        num_envs: sub-envs stepped as one batch (``min(num_envs, num_trials)`` are built).
+        seed: the episode stream (default :data:`EVAL_SEED`, disjoint from the
+            demonstrations' stream 0) and the sampling noise.
+        masked_modality: ``"rgb"``, ``"point_cloud"`` (or ``"both"``) zeroes that
+            modality's feature (the paper's masking evaluation); needs
+            ``policy.obs_encoder``.
+        parallel: sub-envs in worker processes (``ParallelEnv``).
+        video_dir, num_videos: write the RGB frames of episodes ``0 .. num_videos - 1``
+            to ``video_dir/<task>_<level>_<split>_<masking>_ep<k>.mp4``.
+        progress: a tqdm bar with ETA.
+        max_steps: truncate episodes here (default: the task's ``MAX_STEPS``).
+        variant: a zero-shot variant.
+        n_obs_steps, n_action_steps, image_size, num_points: default to the policy's
+            attributes of those names (needed for a policy without them).
+        env_kwargs: more keyword arguments of :func:`make_eval_env` (e.g.
+            ``{"expert": True}`` for a policy reading ``"expert_action"``). A fresh env
+            is built for every call, so that every call plays the same episodes.
+
+    Returns:
+        ``{"task", "level", "split", "variant", "masked_modality", "trials",
+        "successes", "success_rate", "mean_episode_length", "seconds"}`` (plus
+        ``"videos"``, a list of paths, when videos were written); JSON-serialisable.
+
+    Raises:
+        ValueError: a bad ``num_trials`` / ``masked_modality``, or masking asked of a
+            policy without ``obs_encoder``.
+
+    Examples:
+        >>> from dipole_trl import make_policy
+        >>> policy = make_policy("dipole", action_dim=9, proprio_dim=9, image_size=32,
+        ...                      num_points=64, down_dims=(16, 32, 64), n_obs_steps=2,
+        ...                      horizon=8, n_action_steps=4, num_inference_steps=2)
+        >>> result = evaluate(policy, task="close_box", num_trials=2, num_envs=2,
+        ...                   masked_modality="rgb", max_steps=4, progress=False)
+        >>> result["trials"], result["mean_episode_length"], policy.obs_encoder.masked_modality
+        (2, 4.0, 'none')
+    """
+    if num_trials < 1:
+        raise ValueError(f"num_trials: got {num_trials}, expected >= 1")
+    if masked_modality not in MaskedModality.__args__:
+        raise ValueError(
+            f"masked_modality: got {masked_modality!r}, expected one of {MaskedModality.__args__}"
+        )
+    encoder = getattr(policy, "obs_encoder", None)
+    if masked_modality != "none" and encoder is None:
+        raise ValueError(
+            f"masked_modality={masked_modality!r} needs a policy with an obs_encoder; "
+            f"got {type(policy).__name__}"
+        )
+
+    def attr(value, name):
+        value = getattr(policy, name, None) if value is None else value
+        if value is None:
+            raise ValueError(f"{name}: the policy has no attribute {name!r}; pass {name}=...")
+        return int(value)
+
+    n_obs_steps = attr(n_obs_steps, "n_obs_steps")
+    n_action_steps = attr(n_action_steps, "n_action_steps")
+    start = time.perf_counter()
+    env = make_eval_env(
+        task,
+        level,
+        split,
+        num_envs=min(num_envs, num_trials),
+        n_obs_steps=n_obs_steps,
+        image_size=attr(image_size, "image_size"),
+        num_points=attr(num_points, "num_points"),
+        seed=seed,
+        parallel=parallel,
+        variant=variant,
+        max_steps=max_steps,
+        **(env_kwargs or {}),
+    )
+    actor = MultiStepActorWrapper(
+        HistoryReader(policy),
+        n_steps=n_action_steps,
+        action_keys=[ACTION_KEY],
+        chunk_keys=[ACTION_CHUNK_KEY],
+    )
+    was_training = policy.training
+    previous_mask = encoder.masked_modality if encoder is not None else None
+    try:
+        policy.eval()
+        if encoder is not None:
+            encoder.masked_modality = masked_modality
+        device = _policy_device(policy)
+        cuda = [device.index or 0] if device is not None and device.type == "cuda" else []
+        with torch.random.fork_rng(devices=cuda):
+            torch.manual_seed(seed)
+            counter = _run(
+                env,
+                actor,
+                num_trials=num_trials,
+                steps_per_batch=max(n_action_steps, 8),
+                desc=f"eval {task} {level} {split} mask={masked_modality}",
+                progress=progress,
+                num_videos=num_videos if video_dir is not None else 0,
+                policy_device=device,
+            )
+    finally:
+        policy.train(was_training)
+        if encoder is not None:
+            encoder.masked_modality = previous_mask
+        env.close()
+    result = {
+        "task": task,
+        "level": level,
+        "split": split,
+        "variant": variant,
+        "masked_modality": masked_modality,
+        **counter.summary(),
+    }
+    if video_dir is not None and counter.videos:
+        stem = f"{task}_{level}_{split}_{masked_modality}"
+        result["videos"] = _write_videos(counter.videos, video_dir, stem)
+    result["seconds"] = round(time.perf_counter() - start, 3)
+    logger.info("evaluate %s", result)
+    return result
