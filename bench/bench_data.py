@@ -112,15 +112,18 @@ def bench_fps(args) -> None:
         rows.append((f"fpsample `bucket_fps_kdline_sampling` h={hh}" + (" (used)" if hh == 6 else ""), med, best, fps_coverage(cloud, cloud[idx])))
     med, best = _time(lambda: fpsample.fps_sampling(arr, n_out, start_idx=0), 1)
     rows.append(("fpsample `fps_sampling` (vanilla exact)", med, best, exact_cov))
-    med, best = _time(lambda: _fps_torch(cloud, n_out, 0), 1)
-    idx = _fps_torch(cloud, n_out, 0)
-    rows.append(("torch exact, one frame (CPU)", med, best, fps_coverage(cloud, cloud[idx])))
-    frames = 4
-    flat = pts.nan_to_num(0.0).unsqueeze(0).expand(frames, -1, -1).contiguous()
-    mask = keep.unsqueeze(0).expand(frames, -1).contiguous()
-    start = mask.float().multinomial(1).squeeze(1)
-    med, best = _time(lambda: _fps_torch_batched(flat, mask, n_out, start), 1)
-    rows.append((f"torch exact batched, {frames} frames (CPU), per frame", med / frames, best / frames, float("nan")))
+    if args.skip_torch_fps:
+        rows.append(("torch exact (skipped: --skip-torch-fps)", float("nan"), float("nan"), float("nan")))
+    else:
+        med, best = _time(lambda: _fps_torch(cloud, n_out, 0), 1)
+        idx = _fps_torch(cloud, n_out, 0)
+        rows.append(("torch exact, one frame (CPU)", med, best, fps_coverage(cloud, cloud[idx])))
+        frames = 4
+        flat = pts.nan_to_num(0.0).unsqueeze(0).expand(frames, -1, -1).contiguous()
+        mask = keep.unsqueeze(0).expand(frames, -1).contiguous()
+        start = mask.float().multinomial(1).squeeze(1)
+        med, best = _time(lambda: _fps_torch_batched(flat, mask, n_out, start), 1)
+        rows.append((f"torch exact batched, {frames} frames (CPU), per frame", med / frames, best / frames, float("nan")))
     g = torch.Generator().manual_seed(0)
     rand = torch.randperm(cloud.shape[0], generator=g)[:n_out]
     rows.append(("random subset (reference)", float("nan"), float("nan"), fps_coverage(cloud, cloud[rand])))
@@ -242,14 +245,15 @@ def bench_train_step(args) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="fewer repeats and a smaller dataset")
-    p.add_argument("--repeats", type=int, default=None, help="timing repeats (default 10, quick 3)")
+    p.add_argument("--repeats", type=int, default=None, help="timing repeats (default 30, quick 3)")
     p.add_argument("--threads", type=int, default=2, help="torch threads for window sampling and training")
     p.add_argument("--data-dir", default=None, help="reuse / keep the sampling dataset here")
     p.add_argument("--skip-fps", action="store_true")
+    p.add_argument("--skip-torch-fps", action="store_true", help="skip the slow torch FPS on CPU")
     p.add_argument("--skip-windows", action="store_true")
     p.add_argument("--skip-train", action="store_true")
     args = p.parse_args()
-    args.repeats = args.repeats or (3 if args.quick else 10)
+    args.repeats = args.repeats or (3 if args.quick else 30)
     print(f"bench_data.py on {platform.processor() or platform.machine()}, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads available, fpsample {getattr(fpsample, '__version__', '?')}")
     if not args.skip_fps:

@@ -245,7 +245,8 @@ def depth_to_point_cloud(
         sel = torch.tensor(full, device=depth.device)
         start = torch.multinomial(flat_mask[sel].float().cpu(), 1, generator=generator).squeeze(1)
         index[sel] = _fps_torch_batched(flat_pts[sel], flat_mask[sel], num_points, start)
-        todo = [f for f in range(frames) if f not in set(full)]
+        done = set(full)
+        todo = [f for f in range(frames) if f not in done]
     else:
         todo = range(frames)
     for f in todo:
