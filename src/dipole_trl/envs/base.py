@@ -103,7 +103,10 @@ class TabletopEnv(EnvBase):
     MAX_STEPS: int = 100
     SUBSTEPS: int = 25
     CONTROL_DT: float = 0.05
-    HOME: tuple[float, float, float] = (0.0, -0.12, 0.32)  # table frame, metres
+    # Gripper start, world frame, metres above the table centre. The robot is not on the
+    # table, so it does not turn with the table's yaw; it waits behind and above the
+    # workspace, out of the way of the camera.
+    HOME: tuple[float, float, float] = (0.0, 0.2, 0.42)
     # Placement of the task's main object (split by cell) and the zero-shot unseen region.
     PLACEMENT: CellPool | None = None
     UNSEEN: tuple[tuple[float, ...], tuple[float, ...]] | None = None
@@ -360,8 +363,8 @@ class TabletopEnv(EnvBase):
             self.model.light_diffuse[1] = np.asarray(rgb) * 0.5
 
     def _home_gripper(self) -> None:
-        home = self.table_to_world(self.HOME)
-        quat = yaw_quat(self.table_yaw)
+        home = np.array([self.HOME[0], self.HOME[1], TABLE_HEIGHT + self.HOME[2]])
+        quat = yaw_quat(0.0)
         self.data.mocap_pos[self._mocap] = home
         self.data.mocap_quat[self._mocap] = quat
         self.data.qpos[self._hand_qpos : self._hand_qpos + 3] = home
