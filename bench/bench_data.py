@@ -38,18 +38,30 @@ from dipole_trl.keys import (
     PROPRIO_KEY,
     RGB_KEY,
 )
-from dipole_trl.transforms import DepthToPointCloud, back_project, depth_to_point_cloud, fps_coverage
+from dipole_trl.transforms import (
+    DepthToPointCloud,
+    back_project,
+    depth_to_point_cloud,
+    fps_coverage,
+)
 from dipole_trl.transforms.fps import _fps_torch, _fps_torch_batched
 
 # --------------------------------------------------------------------------- scene
 WORKSPACE = ((-0.45, -0.45, -0.005), (0.45, 0.45, 0.5))
-BOXES = [((-0.1, -0.1, 0.0), (0.1, 0.12, 0.15)), ((0.15, 0.05, 0.0), (0.3, 0.2, 0.08)), ((-0.3, 0.2, 0.0), (-0.2, 0.35, 0.25))]
+BOXES = [
+    ((-0.1, -0.1, 0.0), (0.1, 0.12, 0.15)),
+    ((0.15, 0.05, 0.0), (0.3, 0.2, 0.08)),
+    ((-0.3, 0.2, 0.0), (-0.2, 0.35, 0.25)),
+]
 
 
 def _camera(h: int, w: int, fovy: float = 55.0):
     f = (h / 2) / math.tan(math.radians(fovy) / 2)
     k = torch.tensor([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]], dtype=torch.float64)
-    eye, target = torch.tensor([0.7, -0.6, 0.8], dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+    eye, target = (
+        torch.tensor([0.7, -0.6, 0.8], dtype=torch.float64),
+        torch.zeros(3, dtype=torch.float64),
+    )
     fwd = (target - eye) / (target - eye).norm()
     x = torch.linalg.cross(fwd, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
     x = x / x.norm()
@@ -61,8 +73,13 @@ def _camera(h: int, w: int, fovy: float = 55.0):
 
 def _render(k, e, h, w):
     """Ray-traced depth of a table (z = 0) with three boxes, 2 mm sensor noise, 1% holes."""
-    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
-    ray = torch.stack([(u - k[0, 2]) / k[0, 0], -(v - k[1, 2]) / k[1, 1], -torch.ones_like(u)], -1) @ e[:3, :3].T
+    v, u = torch.meshgrid(
+        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
+    )
+    ray = (
+        torch.stack([(u - k[0, 2]) / k[0, 0], -(v - k[1, 2]) / k[1, 1], -torch.ones_like(u)], -1)
+        @ e[:3, :3].T
+    )
     o = e[:3, 3]
     depth = (0 - o[2]) / ray[..., 2]
     depth = torch.where(depth > 0, depth, torch.inf)
@@ -102,18 +119,33 @@ def bench_fps(args) -> None:
     arr = cloud.numpy()
     r = args.repeats
     print(f"\n### FPS: one 256 x 256 frame -> {n_out} points, one core\n")
-    print(f"Cropped cloud: {cloud.shape[0]:,} of {h * w:,} pixels (table + 3 boxes, 1% holes, 2 mm noise).\n")
+    print(
+        f"Cropped cloud: {cloud.shape[0]:,} of {h * w:,} pixels (table + 3 boxes, 1% holes, 2 mm noise).\n"
+    )
     rows = []
     exact_idx = torch.from_numpy(fpsample.fps_sampling(arr, n_out, start_idx=0).astype(np.int64))
     exact_cov = fps_coverage(cloud, cloud[exact_idx])
     for hh in (5, 6, 7, 9):
-        med, best = _time(lambda hh=hh: fpsample.bucket_fps_kdline_sampling(arr, n_out, h=hh, start_idx=0), r)
-        idx = torch.from_numpy(fpsample.bucket_fps_kdline_sampling(arr, n_out, h=hh, start_idx=0).astype(np.int64))
-        rows.append((f"fpsample `bucket_fps_kdline_sampling` h={hh}" + (" (used)" if hh == 6 else ""), med, best, fps_coverage(cloud, cloud[idx])))
+        med, best = _time(
+            lambda hh=hh: fpsample.bucket_fps_kdline_sampling(arr, n_out, h=hh, start_idx=0), r
+        )
+        idx = torch.from_numpy(
+            fpsample.bucket_fps_kdline_sampling(arr, n_out, h=hh, start_idx=0).astype(np.int64)
+        )
+        rows.append(
+            (
+                f"fpsample `bucket_fps_kdline_sampling` h={hh}" + (" (used)" if hh == 6 else ""),
+                med,
+                best,
+                fps_coverage(cloud, cloud[idx]),
+            )
+        )
     med, best = _time(lambda: fpsample.fps_sampling(arr, n_out, start_idx=0), 1)
     rows.append(("fpsample `fps_sampling` (vanilla exact)", med, best, exact_cov))
     if args.skip_torch_fps:
-        rows.append(("torch exact (skipped: --skip-torch-fps)", float("nan"), float("nan"), float("nan")))
+        rows.append(
+            ("torch exact (skipped: --skip-torch-fps)", float("nan"), float("nan"), float("nan"))
+        )
     else:
         med, best = _time(lambda: _fps_torch(cloud, n_out, 0), 1)
         idx = _fps_torch(cloud, n_out, 0)
@@ -123,10 +155,19 @@ def bench_fps(args) -> None:
         mask = keep.unsqueeze(0).expand(frames, -1).contiguous()
         start = mask.float().multinomial(1).squeeze(1)
         med, best = _time(lambda: _fps_torch_batched(flat, mask, n_out, start), 1)
-        rows.append((f"torch exact batched, {frames} frames (CPU), per frame", med / frames, best / frames, float("nan")))
+        rows.append(
+            (
+                f"torch exact batched, {frames} frames (CPU), per frame",
+                med / frames,
+                best / frames,
+                float("nan"),
+            )
+        )
     g = torch.Generator().manual_seed(0)
     rand = torch.randperm(cloud.shape[0], generator=g)[:n_out]
-    rows.append(("random subset (reference)", float("nan"), float("nan"), fps_coverage(cloud, cloud[rand])))
+    rows.append(
+        ("random subset (reference)", float("nan"), float("nan"), fps_coverage(cloud, cloud[rand]))
+    )
     print("| method | median ms | best ms | coverage mm | vs exact |")
     print("|---|---:|---:|---:|---:|")
     for name, med, best, cov in rows:
@@ -139,7 +180,12 @@ def bench_fps(args) -> None:
     med, best = _time(lambda: back_project(depth, k, e), r)
     print(f"| back-projection 256 x 256 | {med:.1f} | {best:.1f} |")
     g = torch.Generator().manual_seed(0)
-    med, best = _time(lambda: depth_to_point_cloud(depth, k, e, num_points=n_out, workspace=WORKSPACE, generator=g), r)
+    med, best = _time(
+        lambda: depth_to_point_cloud(
+            depth, k, e, num_points=n_out, workspace=WORKSPACE, generator=g
+        ),
+        r,
+    )
     print(f"| `depth_to_point_cloud` -> 4,096 (back-project, crop, FPS) | {med:.1f} | {best:.1f} |")
     td = TensorDict({DEPTH_KEY: depth, INTRINSICS_KEY: k, EXTRINSICS_KEY: e}, [])
     t = DepthToPointCloud(n_out, workspace=WORKSPACE, seed=0)
@@ -147,19 +193,30 @@ def bench_fps(args) -> None:
     print(f"| `DepthToPointCloud` transform, one env step | {med:.1f} | {best:.1f} |")
     k84, e84 = _camera(84, 84)
     d84 = _render(k84, e84, 84, 84)
-    med, best = _time(lambda: depth_to_point_cloud(d84, k84.float(), e84.float(), num_points=512, workspace=WORKSPACE, generator=g), r)
-    print(f"| `depth_to_point_cloud` 84 x 84 -> 512 (FACTS' small preset) | {med:.2f} | {best:.2f} |")
+    med, best = _time(
+        lambda: depth_to_point_cloud(
+            d84, k84.float(), e84.float(), num_points=512, workspace=WORKSPACE, generator=g
+        ),
+        r,
+    )
+    print(
+        f"| `depth_to_point_cloud` 84 x 84 -> 512 (FACTS' small preset) | {med:.2f} | {best:.2f} |"
+    )
 
 
 # --------------------------------------------------------------------------- windows
 def _build_dataset(root: Path, episodes: int, length: int) -> None:
     g = torch.Generator().manual_seed(0)
-    with DemonstrationWriter(root, metadata={"bench": "bench_data.py"}, capacity=episodes * length) as w:
+    with DemonstrationWriter(
+        root, metadata={"bench": "bench_data.py"}, capacity=episodes * length
+    ) as w:
         for _ in range(episodes):
             w.add_episode(
                 TensorDict(
                     {
-                        RGB_KEY: torch.randint(0, 256, (length, 3, 96, 96), dtype=torch.uint8, generator=g),
+                        RGB_KEY: torch.randint(
+                            0, 256, (length, 3, 96, 96), dtype=torch.uint8, generator=g
+                        ),
                         POINT_CLOUD_KEY: torch.randn(length, 1024, 3, generator=g),
                         PROPRIO_KEY: torch.randn(length, 9, generator=g),
                         ACTION_KEY: torch.randn(length, 9, generator=g),
@@ -181,17 +238,23 @@ def bench_windows(args) -> float:
     for key in (RGB_KEY, POINT_CLOUD_KEY):  # page cache warm: figures are for a cached dataset
         float(warm.storage._storage.get(key)[: len(warm)].float().sum())
     del warm
-    print(f"\n### Window sampling, batch 128, {episodes} episodes x {length} steps "
-          f"(3 x 96 x 96 uint8 + 1,024 x 3 points + proprio 9 + action 9), {args.threads} thread(s)\n")
-    print(f"Dataset written in {build:.1f} s ({episodes * length / max(build, 1e-9):,.0f} steps/s, "
-          "episode by episode with atomic commits).\n")
+    print(
+        f"\n### Window sampling, batch 128, {episodes} episodes x {length} steps "
+        f"(3 x 96 x 96 uint8 + 1,024 x 3 points + proprio 9 + action 9), {args.threads} thread(s)\n"
+    )
+    print(
+        f"Dataset written in {build:.1f} s ({episodes * length / max(build, 1e-9):,.0f} steps/s, "
+        "episode by episode with atomic commits).\n"
+    )
     print("| windows | prefetch | ms / batch | windows / s |")
     print("|---|---:|---:|---:|")
     best_rate = 0.0
     n_batches = 10 if args.quick else 40
     for to, horizon in ((2, 16), (3, 8)):
         for prefetch in (None, 4):
-            rb = load_demonstrations(root, horizon=horizon, n_obs_steps=to, batch_size=128, prefetch=prefetch, seed=0)
+            rb = load_demonstrations(
+                root, horizon=horizon, n_obs_steps=to, batch_size=128, prefetch=prefetch, seed=0
+            )
             for _ in range(5):
                 rb.sample()  # warm the page cache and the prefetch queue
             t = time.perf_counter()
@@ -215,8 +278,17 @@ def bench_train_step(args) -> None:
         print(f"\n(training-step reference skipped: {err})")
         return
     torch.set_num_threads(args.threads)
-    policy = make_policy("dipole", action_dim=9, proprio_dim=9, image_size=96, num_points=1024,
-                         n_obs_steps=2, horizon=16, n_action_steps=8, down_dims=(64, 128, 256))
+    policy = make_policy(
+        "dipole",
+        action_dim=9,
+        proprio_dim=9,
+        image_size=96,
+        num_points=1024,
+        n_obs_steps=2,
+        horizon=16,
+        n_action_steps=8,
+        down_dims=(64, 128, 256),
+    )
     loss = DiffusionLoss(policy)
     opt = torch.optim.AdamW(policy.parameters(), lr=1e-4)
     g = torch.Generator().manual_seed(0)
@@ -237,16 +309,22 @@ def bench_train_step(args) -> None:
         opt.step()
 
     med, best = _time(step, 2)
-    print(f"\nTraining step of `make_policy('dipole', image_size=96, num_points=1024, "
-          f"down_dims=(64, 128, 256))`, batch 128 x To 2, T 16, {args.threads} thread(s): "
-          f"median {med / 1e3:.2f} s (best {best / 1e3:.2f} s).")
+    print(
+        f"\nTraining step of `make_policy('dipole', image_size=96, num_points=1024, "
+        f"down_dims=(64, 128, 256))`, batch 128 x To 2, T 16, {args.threads} thread(s): "
+        f"median {med / 1e3:.2f} s (best {best / 1e3:.2f} s)."
+    )
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--quick", action="store_true", help="fewer repeats and a smaller dataset")
     p.add_argument("--repeats", type=int, default=None, help="timing repeats (default 30, quick 3)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads for window sampling and training")
+    p.add_argument(
+        "--threads", type=int, default=2, help="torch threads for window sampling and training"
+    )
     p.add_argument("--data-dir", default=None, help="reuse / keep the sampling dataset here")
     p.add_argument("--skip-fps", action="store_true")
     p.add_argument("--skip-torch-fps", action="store_true", help="skip the slow torch FPS on CPU")
@@ -254,8 +332,10 @@ def main() -> None:
     p.add_argument("--skip-train", action="store_true")
     args = p.parse_args()
     args.repeats = args.repeats or (3 if args.quick else 30)
-    print(f"bench_data.py on {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads available, fpsample {getattr(fpsample, '__version__', '?')}")
+    print(
+        f"bench_data.py on {platform.processor() or platform.machine()}, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads available, fpsample {getattr(fpsample, '__version__', '?')}"
+    )
     if not args.skip_fps:
         bench_fps(args)
     if not args.skip_windows:

@@ -40,9 +40,14 @@ def _make_episode(i: int, length: int) -> TensorDict:
     extr[:, 0, 3] = float(i)
     return TensorDict(
         {
-            RGB_KEY: ((i * 7 + t.long()) % 256).to(torch.uint8)[:, None, None, None].expand(length, 3, H, W).clone(),
+            RGB_KEY: ((i * 7 + t.long()) % 256)
+            .to(torch.uint8)[:, None, None, None]
+            .expand(length, 3, H, W)
+            .clone(),
             DEPTH_KEY: (1.0 + t / 100)[:, None, None].expand(length, H, W).clone(),
-            INTRINSICS_KEY: torch.tensor([[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]]).expand(length, 3, 3).clone(),
+            INTRINSICS_KEY: torch.tensor([[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]])
+            .expand(length, 3, 3)
+            .clone(),
             EXTRINSICS_KEY: extr,
             POINT_CLOUD_KEY: torch.randn(length, N, 3, generator=g),
             PROPRIO_KEY: torch.stack([code, -code, t], -1),
@@ -68,7 +73,11 @@ def test_round_trip_and_metadata(tmp_path):
     meta = read_metadata(root)
     assert meta["num_episodes"] == 3 and meta["num_steps"] == sum(LENGTHS)
     assert meta["episode_lengths"] == LENGTHS and meta["episode_ends"] == [7, 19, 24]
-    assert meta["keys"]["observation.rgb"] == {"key": ["observation", "rgb"], "shape": [3, H, W], "dtype": "uint8"}
+    assert meta["keys"]["observation.rgb"] == {
+        "key": ["observation", "rgb"],
+        "shape": [3, H, W],
+        "dtype": "uint8",
+    }
     assert meta["keys"]["action"]["shape"] == [2]
     assert meta["episodes"][1]["camera"]["extrinsics"][0][3] == 1.0
     assert meta["episodes"][2]["info"] == {"seed": 2}
@@ -105,11 +114,16 @@ def test_bad_episodes_are_refused_naming_key_and_episode(tmp_path):
     w.add_episode(_make_episode(0, 4))
     bad = _make_episode(1, 4)
     bad[RGB_KEY] = bad[RGB_KEY].float()
-    with pytest.raises(ValueError, match=r"episode 1: key \('observation', 'rgb'\).*expected uint8"):
+    with pytest.raises(
+        ValueError, match=r"episode 1: key \('observation', 'rgb'\).*expected uint8"
+    ):
         w.add_episode(bad)
     bad = _make_episode(1, 4)
     bad[PROPRIO_KEY] = torch.zeros(4, 5)
-    with pytest.raises(ValueError, match=r"episode 1: key \('observation', 'proprio'\): got float32 \[4, 5\], expected float32 \[4, 3\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"episode 1: key \('observation', 'proprio'\): got float32 \[4, 5\], expected float32 \[4, 3\]",
+    ):
         w.add_episode(bad)
     bad = _make_episode(1, 4)
     bad[ACTION_KEY][2, 1] = float("nan")
@@ -164,7 +178,9 @@ _READER = textwrap.dedent(
 
 def test_reopen_in_another_process_maps_the_same_files(tmp_path):
     root = _write(tmp_path / "ds")
-    out = subprocess.run([sys.executable, "-c", _READER, str(root)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", _READER, str(root)], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout.strip().splitlines()[-1])
     every = torch.cat([_make_episode(i, n) for i, n in enumerate(LENGTHS)])
@@ -210,7 +226,10 @@ def test_killed_writer_leaves_a_valid_dataset_and_resumes(tmp_path, mode):
     env = {**os.environ, "PYTHONPATH": str(REPO / "tests")}
     proc = subprocess.run(
         [sys.executable, "-c", _KILLED_WRITER, str(root), mode, str(REPO / "tests")],
-        capture_output=True, text=True, timeout=120, env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
     )
     assert proc.returncode == -9, proc.stderr  # SIGKILL
     committed = 0 if mode == "first" else 2
@@ -241,7 +260,9 @@ def _scalar_episodes(root, lengths):
     with DemonstrationWriter(root) as w:
         for i, length in enumerate(lengths):
             code = 100.0 * i + torch.arange(length, dtype=torch.float32)
-            w.add_episode(TensorDict({ACTION_KEY: code[:, None], PROPRIO_KEY: code[:, None]}, [length]))
+            w.add_episode(
+                TensorDict({ACTION_KEY: code[:, None], PROPRIO_KEY: code[:, None]}, [length])
+            )
     return root
 
 
@@ -263,7 +284,9 @@ def test_window_padding_matches_diffusion_policy(tmp_path):
     batch = rb.sample(len(expected))  # one epoch without replacement: every window once
     got = sorted(
         (o.flatten().tolist(), a.flatten().tolist(), p.int().tolist())
-        for o, a, p in zip(batch[PROPRIO_KEY], batch[ACTION_KEY], batch[ACTION_PAD_KEY])
+        for o, a, p in zip(
+            batch[PROPRIO_KEY], batch[ACTION_KEY], batch[ACTION_PAD_KEY], strict=True
+        )
     )
     want = sorted(([float(x) for x in o], [float(x) for x in a], p) for o, a, p in expected)
     assert got == want
@@ -294,7 +317,9 @@ def test_sampling_is_seeded_and_prefetch_gives_the_same_batches(tmp_path):
 
 def test_windows_never_cross_episodes(tmp_path):
     root = _write(tmp_path / "ds")
-    rb = load_demonstrations(root, horizon=8, n_obs_steps=3, batch_size=64, seed=0, with_replacement=True)
+    rb = load_demonstrations(
+        root, horizon=8, n_obs_steps=3, batch_size=64, seed=0, with_replacement=True
+    )
     s = rb.sample()
     episode_of = lambda x: torch.div(x, 1000, rounding_mode="floor")  # noqa: E731
     act_ep = episode_of(s[ACTION_KEY][..., 0])
@@ -306,8 +331,12 @@ def test_train_val_split_by_episode(tmp_path):
     root = _scalar_episodes(tmp_path / "ds", [6] * 10)
     train_ids, val_ids = split_episodes(10, 0.2, seed=1)
     assert len(val_ids) == 2 and sorted(train_ids + val_ids) == list(range(10))
-    train = load_demonstrations(root, horizon=4, n_obs_steps=2, split="train", val_ratio=0.2, split_seed=1)
-    val = load_demonstrations(root, horizon=4, n_obs_steps=2, split="val", val_ratio=0.2, split_seed=1)
+    train = load_demonstrations(
+        root, horizon=4, n_obs_steps=2, split="train", val_ratio=0.2, split_seed=1
+    )
+    val = load_demonstrations(
+        root, horizon=4, n_obs_steps=2, split="val", val_ratio=0.2, split_seed=1
+    )
     assert train.episodes == train_ids and val.episodes == val_ids
     seen = lambda rb: set((rb.sample(len(rb.sampler))[ACTION_KEY] // 100).flatten().int().tolist())  # noqa: E731
     assert seen(train) == set(train_ids) and seen(val) == set(val_ids)
@@ -318,7 +347,11 @@ def test_train_val_split_by_episode(tmp_path):
 def test_transform_on_sampled_history(tmp_path):
     root = _write(tmp_path / "ds")
     rb = load_demonstrations(
-        root, horizon=4, n_obs_steps=2, batch_size=4, seed=0,
+        root,
+        horizon=4,
+        n_obs_steps=2,
+        batch_size=4,
+        seed=0,
         transform=DepthToPointCloud(32, out_key=("observation", "pc_from_depth"), seed=0),
     )
     s = rb.sample()
@@ -337,7 +370,7 @@ def test_samples_and_stats_feed_the_policy_and_loss(tmp_path):
         pytest.skip("policy not available")
     root = tmp_path / "ds"
     with DemonstrationWriter(root) as w:
-        for i in range(3):
+        for _ in range(3):
             w.add_episode(
                 TensorDict(
                     {
@@ -350,8 +383,17 @@ def test_samples_and_stats_feed_the_policy_and_loss(tmp_path):
                 )
             )
     rb = load_demonstrations(root, horizon=8, n_obs_steps=3, n_action_steps=4, batch_size=4, seed=0)
-    policy = make_policy("dipole", action_dim=2, proprio_dim=4, image_size=32, num_points=64,
-                         down_dims=(16, 32, 64), n_obs_steps=3, horizon=8, n_action_steps=4)
+    policy = make_policy(
+        "dipole",
+        action_dim=2,
+        proprio_dim=4,
+        image_size=32,
+        num_points=64,
+        down_dims=(16, 32, 64),
+        n_obs_steps=3,
+        horizon=8,
+        n_action_steps=4,
+    )
     policy.set_normalization(rb.normalizer_stats())
     out = loss_cls(policy)(rb.sample())
     assert torch.isfinite(out["loss_diffusion"])

@@ -12,7 +12,14 @@ import zarr
 
 from dipole_trl.data import ZarrImportError, import_zarr, load_demonstrations, read_metadata
 from dipole_trl.data import writer as writer_module
-from dipole_trl.keys import ACTION_KEY, DEPTH_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
+from dipole_trl.keys import (
+    ACTION_KEY,
+    DEPTH_KEY,
+    POINT_CLOUD_KEY,
+    POINT_COLOR_KEY,
+    PROPRIO_KEY,
+    RGB_KEY,
+)
 
 ENDS = [4, 10, 15]
 H, W, NP = 6, 8, 12
@@ -55,7 +62,11 @@ def test_import_round_trip(tmp_path):
     assert ep[RGB_KEY].shape == (6, 3, H, W) and ep[RGB_KEY].dtype == torch.uint8
     assert torch.equal(ep[RGB_KEY][:, 2, 0, 0], rows.to(torch.uint8))
     assert torch.allclose(ep[DEPTH_KEY][:, 0, 0], 1 + rows / 100)
-    assert torch.equal(ep[POINT_CLOUD_KEY][:, 0, 0], rows) and ep[POINT_CLOUD_KEY].shape == (6, NP, 3)
+    assert torch.equal(ep[POINT_CLOUD_KEY][:, 0, 0], rows) and ep[POINT_CLOUD_KEY].shape == (
+        6,
+        NP,
+        3,
+    )
     assert torch.equal(ep[POINT_COLOR_KEY], torch.ones(6, NP, 3))  # 255 -> 1.0
     assert torch.equal(ep[PROPRIO_KEY][:, 1], -rows)
     assert torch.equal(ep[ACTION_KEY][:, 2], 3 * rows)
@@ -68,8 +79,14 @@ def test_import_round_trip(tmp_path):
         ({"drop": ("action",)}, r"array data/action is missing"),
         ({"drop": ("episode_ends",)}, r"array meta/episode_ends is missing"),
         ({"drop": ("img", "depth", "point_cloud")}, r"no observation array"),
-        ({"state_rows": 12}, r"array data/state has 12 rows, meta/episode_ends needs 15: episode 2 \(rows 10..15\)"),
-        ({"nan_action_row": 6}, r"array data/action is not finite \(NaN or inf\) in episode 1 at step 2 \(row 6\)"),
+        (
+            {"state_rows": 12},
+            r"array data/state has 12 rows, meta/episode_ends needs 15: episode 2 \(rows 10..15\)",
+        ),
+        (
+            {"nan_action_row": 6},
+            r"array data/action is not finite \(NaN or inf\) in episode 1 at step 2 \(row 6\)",
+        ),
         ({"ends": [4, 4, 15]}, r"meta/episode_ends: episode 1 has length 0"),
     ],
 )
@@ -103,14 +120,25 @@ def test_command_line(tmp_path):
     src = _store(tmp_path / "demo.zarr")
     ok = subprocess.run(
         [sys.executable, "-m", "dipole_trl.data.import_zarr", str(src), str(tmp_path / "ds")],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert ok.returncode == 0, ok.stderr
     assert "3/3" in ok.stderr  # the progress bar
     assert read_metadata(tmp_path / "ds")["num_episodes"] == 3
     bad = _store(tmp_path / "bad.zarr", drop=("state",))
     out = subprocess.run(
-        [sys.executable, "-m", "dipole_trl.data.import_zarr", str(bad), str(tmp_path / "ds2"), "--no-progress"],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "dipole_trl.data.import_zarr",
+            str(bad),
+            str(tmp_path / "ds2"),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 2 and "data/state is missing" in out.stderr

@@ -63,7 +63,9 @@ def _render(k, e, *, plane_z=0.0, box=None, h=H, w=W):
 
     Returns ``depth [H, W]`` and a label map (0 floor, 1 box, -1 nothing).
     """
-    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
+    )
     xn = (u - k[0, 2]) / k[0, 0]
     yn = (v - k[1, 2]) / k[1, 1]
     ray_c = torch.stack([xn, -yn, -torch.ones_like(xn)], -1)  # depth 1 along the axis
@@ -73,7 +75,10 @@ def _render(k, e, *, plane_z=0.0, box=None, h=H, w=W):
     t_plane = torch.where(t_plane > 0, t_plane, torch.inf)
     depth, label = t_plane.clone(), torch.where(torch.isfinite(t_plane), 0, -1)
     if box is not None:
-        lo, hi = torch.tensor(box[0], dtype=torch.float64), torch.tensor(box[1], dtype=torch.float64)
+        lo, hi = (
+            torch.tensor(box[0], dtype=torch.float64),
+            torch.tensor(box[1], dtype=torch.float64),
+        )
         with np.errstate(divide="ignore"):
             t1, t2 = (lo - o) / ray_w, (hi - o) / ray_w
         tn = torch.minimum(t1, t2).amax(-1)
@@ -94,7 +99,9 @@ BOX = ((-0.1, -0.1, 0.2), (0.1, 0.15, 0.35))
 
 def _dist_to_box_surface(p, lo, hi):
     lo, hi = torch.tensor(lo, dtype=p.dtype), torch.tensor(hi, dtype=p.dtype)
-    outside = (torch.maximum(lo - p, torch.zeros_like(p)) + torch.maximum(p - hi, torch.zeros_like(p))).norm(dim=-1)
+    outside = (
+        torch.maximum(lo - p, torch.zeros_like(p)) + torch.maximum(p - hi, torch.zeros_like(p))
+    ).norm(dim=-1)
     inside = torch.minimum(p - lo, hi - p).amin(-1).clamp(min=0)
     return outside + inside
 
@@ -132,7 +139,9 @@ def test_crop_keeps_exactly_the_points_inside_the_box():
     inside = every[torch.isfinite(every).all(-1) & ((every >= lo) & (every <= hi)).all(-1)]
     n = inside.shape[0]
     assert 200 < n < H * W
-    out = depth_to_point_cloud(depth, k.float(), e.float(), num_points=n, workspace=ws, return_details=True)
+    out = depth_to_point_cloud(
+        depth, k.float(), e.float(), num_points=n, workspace=ws, return_details=True
+    )
     assert int(out.num_valid) == n
     # the same set of points, each exactly once
     key = lambda p: sorted(map(tuple, p.round(decimals=5).tolist()))  # noqa: E731
@@ -172,10 +181,18 @@ def test_empty_frame_raises_or_gives_documented_zeros():
     k, e = _intrinsics().float(), _look_at(*CAMERAS["tilted"]).float()
     depth = torch.ones(2, H, W)
     depth[1] = float("nan")
-    with pytest.raises(ValueError, match=r"frame \(tensor\(1\),\) has no valid point|frame .*1.* has no valid point"):
+    with pytest.raises(
+        ValueError,
+        match=r"frame \(tensor\(1\),\) has no valid point|frame .*1.* has no valid point",
+    ):
         depth_to_point_cloud(depth, k.expand(2, 3, 3), e.expand(2, 4, 4), num_points=32)
     out = depth_to_point_cloud(
-        depth, k.expand(2, 3, 3), e.expand(2, 4, 4), num_points=32, on_empty="zeros", return_details=True
+        depth,
+        k.expand(2, 3, 3),
+        e.expand(2, 4, 4),
+        num_points=32,
+        on_empty="zeros",
+        return_details=True,
     )
     assert out.num_valid.tolist() == [32, 0]
     assert (out.points[1] == 0).all() and torch.isfinite(out.points).all()
@@ -202,7 +219,12 @@ def test_batch_shapes_and_determinism(batch, backend):
     depth = depth.float().expand(*batch, H, W)
     kk, ee = k.expand(*batch, 3, 3), e.expand(*batch, 4, 4)
     run = lambda s: depth_to_point_cloud(  # noqa: E731
-        depth, kk, ee, num_points=256, generator=torch.Generator().manual_seed(s), fps_backend=backend
+        depth,
+        kk,
+        ee,
+        num_points=256,
+        generator=torch.Generator().manual_seed(s),
+        fps_backend=backend,
     )
     a, b, c = run(0), run(0), run(1)
     assert a.shape == (*batch, 256, 3) and a.dtype == torch.float32
@@ -323,14 +345,16 @@ def test_transform_single_env_reset_and_step():
     _assert_on_scene(td[POINT_CLOUD_KEY])
     roll = env.rollout(3)
     assert roll[POINT_CLOUD_KEY].shape == (3, 128, 3)
-    assert roll["next", *POINT_CLOUD_KEY].shape == (3, 128, 3)
-    _assert_on_scene(roll["next", *POINT_CLOUD_KEY])
+    assert roll[("next", *POINT_CLOUD_KEY)].shape == (3, 128, 3)
+    _assert_on_scene(roll[("next", *POINT_CLOUD_KEY)])
     # the camera moves: each step's cloud is a different sampling of the scene
     assert not torch.equal(roll[POINT_CLOUD_KEY][0], roll[POINT_CLOUD_KEY][1])
 
 
 def test_transform_serial_env_with_colour_and_count():
-    t = DepthToPointCloud(64, workspace=WS, rgb_key=RGB_KEY, num_valid_key=("observation", "num_points"))
+    t = DepthToPointCloud(
+        64, workspace=WS, rgb_key=RGB_KEY, num_valid_key=("observation", "num_points")
+    )
     env = TransformedEnv(SerialEnv(2, _make_env), t)
     check_env_specs(env)
     roll = env.rollout(2)
@@ -370,7 +394,9 @@ def test_transform_without_env_on_history_dim_and_in_compose():
 
 def test_transform_in_replay_buffer():
     data = _stored_batch(n=8, to=0)  # [8] steps
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(8), transform=DepthToPointCloud(32, workspace=WS), batch_size=4)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(8), transform=DepthToPointCloud(32, workspace=WS), batch_size=4
+    )
     rb.extend(data)
     sample = rb.sample()
     assert sample[POINT_CLOUD_KEY].shape == (4, 32, 3)

@@ -6,14 +6,20 @@ import pytest
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
+from test_transforms import WS, _assert_on_scene, _intrinsics, _make_env
 from torchrl.envs import SerialEnv, TransformedEnv
 from torchrl.envs.transforms import Compose
 from torchrl.envs.utils import check_env_specs
 
 from dipole_trl.data import DemonstrationWriter, load_demonstrations
 from dipole_trl.keys import ACTION_KEY, DEPTH_KEY, INTRINSICS_KEY, POINT_CLOUD_KEY, RGB_KEY
-from dipole_trl.transforms import DepthToPointCloud, ImageResize, RandomCrop, back_project, resize_intrinsics
-from test_transforms import WS, _assert_on_scene, _intrinsics, _make_env
+from dipole_trl.transforms import (
+    DepthToPointCloud,
+    ImageResize,
+    RandomCrop,
+    back_project,
+    resize_intrinsics,
+)
 
 
 def test_resize_keeps_uint8_and_matches_float_resize():
@@ -21,7 +27,9 @@ def test_resize_keeps_uint8_and_matches_float_resize():
     img = torch.randint(0, 256, (2, 3, 3, 64, 80), dtype=torch.uint8, generator=g)
     out = ImageResize(32, 40)._apply_transform(img)
     assert out.shape == (2, 3, 3, 32, 40) and out.dtype == torch.uint8
-    ref = F.interpolate(img.reshape(-1, 3, 64, 80).float(), size=(32, 40), mode="bilinear", antialias=True)
+    ref = F.interpolate(
+        img.reshape(-1, 3, 64, 80).float(), size=(32, 40), mode="bilinear", antialias=True
+    )
     assert (out.reshape(-1, 3, 32, 40).float() - ref).abs().max() <= 0.5 + 1e-4
     const = torch.full((3, 64, 80), 200, dtype=torch.uint8)
     assert (ImageResize(17, 23)._apply_transform(const) == 200).all()
@@ -54,7 +62,14 @@ def test_resized_intrinsics_keep_rays_through_the_same_image_points():
 def test_resize_in_env_then_point_cloud():
     t = Compose(
         ImageResize(24, 32),
-        ImageResize(24, 32, in_keys=[DEPTH_KEY], interpolation="nearest", channel_dim=False, intrinsics_key=INTRINSICS_KEY),
+        ImageResize(
+            24,
+            32,
+            in_keys=[DEPTH_KEY],
+            interpolation="nearest",
+            channel_dim=False,
+            intrinsics_key=INTRINSICS_KEY,
+        ),
         DepthToPointCloud(64, workspace=WS, seed=0),
     )
     env = TransformedEnv(SerialEnv(2, _make_env), t)
@@ -98,11 +113,20 @@ def test_random_crop_on_buffer_samples_keeps_storage_uint8(tmp_path):
     with DemonstrationWriter(tmp_path / "ds") as w:
         w.add_episode(
             TensorDict(
-                {RGB_KEY: torch.randint(0, 256, (10, 3, 32, 32), dtype=torch.uint8), ACTION_KEY: torch.randn(10, 2)},
+                {
+                    RGB_KEY: torch.randint(0, 256, (10, 3, 32, 32), dtype=torch.uint8),
+                    ACTION_KEY: torch.randn(10, 2),
+                },
                 [10],
             )
         )
-    rb = load_demonstrations(tmp_path / "ds", horizon=4, n_obs_steps=2, batch_size=6, transform=RandomCrop(28, 28, seed=0))
+    rb = load_demonstrations(
+        tmp_path / "ds",
+        horizon=4,
+        n_obs_steps=2,
+        batch_size=6,
+        transform=RandomCrop(28, 28, seed=0),
+    )
     s = rb.sample()
     assert s[RGB_KEY].shape == (6, 2, 3, 28, 28) and s[RGB_KEY].dtype == torch.uint8
     assert rb.storage[0][RGB_KEY].shape == (3, 32, 32)

@@ -33,10 +33,18 @@ from torchrl.envs.transforms import Transform
 from dipole_trl.data.metadata import STORAGE_DIR, name_key, read_metadata
 from dipole_trl.keys import ACTION_KEY, ACTION_PAD_KEY, OBS_KEY
 
-__all__ = ["WindowSampler", "WindowStorage", "DemonstrationBuffer", "load_demonstrations", "split_episodes"]
+__all__ = [
+    "WindowSampler",
+    "WindowStorage",
+    "DemonstrationBuffer",
+    "load_demonstrations",
+    "split_episodes",
+]
 
 
-def split_episodes(num_episodes: int, val_ratio: float, seed: int = 0) -> tuple[list[int], list[int]]:
+def split_episodes(
+    num_episodes: int, val_ratio: float, seed: int = 0
+) -> tuple[list[int], list[int]]:
     """Splits episode ids into train and validation ids (Diffusion Policy's ``get_val_mask``).
 
     ``round(num_episodes * val_ratio)`` episodes, at least 1 when ``val_ratio > 0`` and at
@@ -52,7 +60,9 @@ def split_episodes(num_episodes: int, val_ratio: float, seed: int = 0) -> tuple[
     if val_ratio == 0.0 or num_episodes < 2:
         return ids, []
     n_val = min(max(1, round(num_episodes * val_ratio)), num_episodes - 1)
-    val = sorted(np.random.default_rng(seed).choice(num_episodes, size=n_val, replace=False).tolist())
+    val = sorted(
+        np.random.default_rng(seed).choice(num_episodes, size=n_val, replace=False).tolist()
+    )
     return [i for i in ids if i not in set(val)], val
 
 
@@ -114,7 +124,9 @@ class WindowSampler(Sampler):
         ep_start, ep_len, offset = [], [], []
         for e in episodes:
             if not 0 <= e < len(ends):
-                raise IndexError(f"episodes: id {e} out of range, the dataset has {len(ends)} episodes")
+                raise IndexError(
+                    f"episodes: id {e} out of range, the dataset has {len(ends)} episodes"
+                )
             length = int(ends[e] - starts[e])
             first, last = -self.pad_before, length - horizon + self.pad_after
             n = max(0, last - first + 1)
@@ -169,7 +181,11 @@ class WindowSampler(Sampler):
         self._cursor = self._perm.numel()
 
     def state_dict(self) -> dict[str, Any]:
-        return {"generator": self._generator.get_state(), "perm": self._perm, "cursor": self._cursor}
+        return {
+            "generator": self._generator.get_state(),
+            "perm": self._perm,
+            "cursor": self._cursor,
+        }
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         self._generator.set_state(state_dict["generator"])
@@ -345,7 +361,9 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
         start = 0 if index == 0 else ends[index - 1]
         return self.storage.get(torch.arange(start, ends[index]))
 
-    def normalizer_stats(self, *, recompute: bool = False) -> dict[NestedKey, dict[str, torch.Tensor]]:
+    def normalizer_stats(
+        self, *, recompute: bool = False
+    ) -> dict[NestedKey, dict[str, torch.Tensor]]:
         """Per-channel ``{key: {"min": Tensor, "max": Tensor}}`` for ``policy.set_normalization``.
 
         Keyword Args:
@@ -410,5 +428,10 @@ def load_demonstrations(
                 f"split {split!r}: no episode with val_ratio={val_ratio} of {meta['num_episodes']} episodes"
             )
     return DemonstrationBuffer(
-        root, horizon=horizon, n_obs_steps=n_obs_steps, n_action_steps=n_action_steps, episodes=episodes, **kwargs
+        root,
+        horizon=horizon,
+        n_obs_steps=n_obs_steps,
+        n_action_steps=n_action_steps,
+        episodes=episodes,
+        **kwargs,
     )

@@ -42,7 +42,14 @@ from dipole_trl.data.metadata import (
     read_metadata,
     write_json_atomic,
 )
-from dipole_trl.keys import ACTION_KEY, EXTRINSICS_KEY, INTRINSICS_KEY, POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY
+from dipole_trl.keys import (
+    ACTION_KEY,
+    EXTRINSICS_KEY,
+    INTRINSICS_KEY,
+    POINT_CLOUD_KEY,
+    PROPRIO_KEY,
+    RGB_KEY,
+)
 
 __all__ = ["DemonstrationWriter", "DEFAULT_CAPACITY", "DEFAULT_STATS_KEYS", "open_storage"]
 
@@ -120,7 +127,9 @@ class DemonstrationWriter:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self._lock.close()
-            raise RuntimeError(f"{self.root}: another DemonstrationWriter is appending to it") from None
+            raise RuntimeError(
+                f"{self.root}: another DemonstrationWriter is appending to it"
+            ) from None
         self._stats_keys = [k for k in stats_keys]
         if (self.root / METADATA_FILE).is_file():
             self._meta = read_metadata(self.root)
@@ -171,7 +180,9 @@ class DemonstrationWriter:
         clash = {k: (stored[k], v) for k, v in info.items() if k in stored and stored[k] != v}
         if clash:
             detail = "; ".join(f"{k!r}: stored {a!r}, given {b!r}" for k, (a, b) in clash.items())
-            raise ValueError(f"{self.root}: metadata contradicts the dataset being resumed ({detail})")
+            raise ValueError(
+                f"{self.root}: metadata contradicts the dataset being resumed ({detail})"
+            )
         new = any(k not in stored for k in info)
         stored.update(info)
         return new
@@ -195,20 +206,32 @@ class DemonstrationWriter:
     def _check(self, episode: TensorDictBase, index: int) -> dict[NestedKey, torch.Tensor]:
         where = f"episode {index}"
         if not isinstance(episode, TensorDictBase):
-            raise TypeError(f"{where}: got {type(episode).__name__}, expected a TensorDict with batch_size [L]")
+            raise TypeError(
+                f"{where}: got {type(episode).__name__}, expected a TensorDict with batch_size [L]"
+            )
         if episode.batch_dims != 1 or episode.batch_size[0] == 0:
-            raise ValueError(f"{where}: got batch_size {list(episode.batch_size)}, expected [L] with L >= 1")
+            raise ValueError(
+                f"{where}: got batch_size {list(episode.batch_size)}, expected [L] with L >= 1"
+            )
         if "next" in episode.keys():
             # a rollout's "next" repeats the observations one step later: not stored
             episode = episode.exclude("next")
         leaves = _leaves(episode)
         length = episode.batch_size[0]
         if ACTION_KEY not in leaves:
-            raise KeyError(f"{where}: missing key {ACTION_KEY!r}; the episode holds {sorted(map(str, leaves))}")
+            raise KeyError(
+                f"{where}: missing key {ACTION_KEY!r}; the episode holds {sorted(map(str, leaves))}"
+            )
         for key, value in leaves.items():
             if not isinstance(value, torch.Tensor):
-                raise TypeError(f"{where}: key {key!r} holds {type(value).__name__}, expected a tensor")
-        if RGB_KEY in leaves and (leaves[RGB_KEY].dtype != torch.uint8 or leaves[RGB_KEY].ndim != 4 or leaves[RGB_KEY].shape[1] != 3):
+                raise TypeError(
+                    f"{where}: key {key!r} holds {type(value).__name__}, expected a tensor"
+                )
+        if RGB_KEY in leaves and (
+            leaves[RGB_KEY].dtype != torch.uint8
+            or leaves[RGB_KEY].ndim != 4
+            or leaves[RGB_KEY].shape[1] != 3
+        ):
             v = leaves[RGB_KEY]
             raise ValueError(
                 f"{where}: key {RGB_KEY!r}: got {v.dtype} {list(v.shape)}, expected uint8 [{length}, 3, H, W]"
@@ -230,7 +253,10 @@ class DemonstrationWriter:
                 )
             for key, value in leaves.items():
                 spec = schema[key_name(key)]
-                if list(value.shape[1:]) != spec["shape"] or str(value.dtype).removeprefix("torch.") != spec["dtype"]:
+                if (
+                    list(value.shape[1:]) != spec["shape"]
+                    or str(value.dtype).removeprefix("torch.") != spec["dtype"]
+                ):
                     raise ValueError(
                         f"{where}: key {key!r}: got {str(value.dtype).removeprefix('torch.')} "
                         f"{list(value.shape)}, expected {spec['dtype']} [{length}, "

@@ -33,7 +33,14 @@ from tensordict.utils import NestedKey
 from tqdm.auto import tqdm
 
 from dipole_trl.data.writer import DemonstrationWriter
-from dipole_trl.keys import ACTION_KEY, DEPTH_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
+from dipole_trl.keys import (
+    ACTION_KEY,
+    DEPTH_KEY,
+    POINT_CLOUD_KEY,
+    POINT_COLOR_KEY,
+    PROPRIO_KEY,
+    RGB_KEY,
+)
 
 __all__ = ["import_zarr", "ZarrImportError", "DEFAULT_ARRAYS", "main"]
 
@@ -69,12 +76,18 @@ def _episode_of(row: int, ends: np.ndarray) -> int:
     return int(np.searchsorted(ends, row, side="right"))
 
 
-def _check_store(root, arrays: Mapping[str, NestedKey], require: Sequence[str]) -> tuple[np.ndarray, list[str]]:
+def _check_store(
+    root, arrays: Mapping[str, NestedKey], require: Sequence[str]
+) -> tuple[np.ndarray, list[str]]:
     if "meta" not in root or "episode_ends" not in root["meta"]:
-        raise ZarrImportError("array meta/episode_ends is missing: the store has no episode boundaries")
+        raise ZarrImportError(
+            "array meta/episode_ends is missing: the store has no episode boundaries"
+        )
     ends = np.asarray(root["meta"]["episode_ends"][:]).astype(np.int64)
     if ends.ndim != 1 or ends.size == 0:
-        raise ZarrImportError(f"array meta/episode_ends: got shape {list(ends.shape)}, expected [E] with E >= 1")
+        raise ZarrImportError(
+            f"array meta/episode_ends: got shape {list(ends.shape)}, expected [E] with E >= 1"
+        )
     steps = np.diff(np.concatenate([[0], ends]))
     if (steps <= 0).any():
         e = int(np.nonzero(steps <= 0)[0][0])
@@ -86,7 +99,9 @@ def _check_store(root, arrays: Mapping[str, NestedKey], require: Sequence[str]) 
     present = [name for name in arrays if name in data]
     for name in require:
         if name not in data:
-            raise ZarrImportError(f"array data/{name} is missing (required); the store holds {sorted(data)}")
+            raise ZarrImportError(
+                f"array data/{name} is missing (required); the store holds {sorted(data)}"
+            )
     if not any(name in present for name in _OBSERVATIONS):
         raise ZarrImportError(
             f"no observation array: expected one of data/{', data/'.join(_OBSERVATIONS)}; the store holds {sorted(data)}"
@@ -118,8 +133,12 @@ def _check_store(root, arrays: Mapping[str, NestedKey], require: Sequence[str]) 
                     f"array data/{name} is not finite (NaN or inf) in episode {e} at step {row - start} (row {row})"
                 )
     if "img" in present and (data["img"].ndim != 4 or data["img"].shape[-1] != 3):
-        raise ZarrImportError(f"array data/img: got shape {list(data['img'].shape)}, expected [S, H, W, 3]")
-    if "point_cloud" in present and (data["point_cloud"].ndim != 3 or data["point_cloud"].shape[-1] not in (3, 6)):
+        raise ZarrImportError(
+            f"array data/img: got shape {list(data['img'].shape)}, expected [S, H, W, 3]"
+        )
+    if "point_cloud" in present and (
+        data["point_cloud"].ndim != 3 or data["point_cloud"].shape[-1] not in (3, 6)
+    ):
         raise ZarrImportError(
             f"array data/point_cloud: got shape {list(data['point_cloud'].shape)}, expected [S, Np, 3] or [S, Np, 6]"
         )
@@ -183,13 +202,23 @@ def import_zarr(
     root = _open(src)
     ends, present = _check_store(root, arrays, require)
     data = root["data"]
-    info = {"source": str(Path(src).resolve()), "source_format": "zarr (Diffusion Policy / DP3 ReplayBuffer)"}
+    info = {
+        "source": str(Path(src).resolve()),
+        "source_format": "zarr (Diffusion Policy / DP3 ReplayBuffer)",
+    }
     info.update(metadata or {})
     with DemonstrationWriter(dst, metadata=info, capacity=int(ends[-1])) as writer:
         first = writer.num_episodes
         if first:
             logger.info("%s: resuming the import at episode %d of %d", dst, first, len(ends))
-        for e in tqdm(range(first, len(ends)), desc=f"import {Path(src).name}", unit="episode", disable=not progress, initial=first, total=len(ends)):
+        for e in tqdm(
+            range(first, len(ends)),
+            desc=f"import {Path(src).name}",
+            unit="episode",
+            disable=not progress,
+            initial=first,
+            total=len(ends),
+        ):
             start = 0 if e == 0 else int(ends[e - 1])
             stop = int(ends[e])
             entries: dict = {}
@@ -207,13 +236,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("src", help="the .zarr store (data/..., meta/episode_ends)")
     parser.add_argument("dst", help="the dataset directory to create (or resume)")
-    parser.add_argument("--require", default="action,state", help="comma-separated data/ arrays that must exist")
+    parser.add_argument(
+        "--require", default="action,state", help="comma-separated data/ arrays that must exist"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         n = import_zarr(
-            args.src, args.dst, require=[r for r in args.require.split(",") if r], progress=not args.no_progress
+            args.src,
+            args.dst,
+            require=[r for r in args.require.split(",") if r],
+            progress=not args.no_progress,
         )
     except (ZarrImportError, FileNotFoundError) as err:
         parser.exit(2, f"error: {err}\n")

@@ -94,7 +94,8 @@ def farthest_point_sampling(
             faster one for the tensor's device: ``fpsample`` on CPU).
         generator: draws the first point (the only random choice of FPS); the same
             seed gives the same samples.
-        start_index: the first point, instead of drawing it.
+        start_index: the first point, instead of drawing it (the torch backend returns it
+            first; fpsample's bucket FPS seeds its search with it but need not keep it).
 
     Returns:
         ``[num_samples]`` long tensor of distinct indices into ``points`` (on its device).
@@ -104,8 +105,10 @@ def farthest_point_sampling(
         >>> import torch
         >>> pts = torch.rand(1000, 3, generator=torch.Generator().manual_seed(0))
         >>> idx = farthest_point_sampling(pts, 64, start_index=0)
-        >>> idx.shape, bool((idx == 0).any()), idx.unique().numel()
-        (torch.Size([64]), True, 64)
+        >>> idx.shape, idx.unique().numel()
+        (torch.Size([64]), 64)
+        >>> torch.equal(idx, farthest_point_sampling(pts, 64, start_index=0))  # deterministic
+        True
     """
     if points.ndim != 2:
         raise ValueError(f"points: got shape {list(points.shape)}, expected [n, D]")

@@ -107,9 +107,17 @@ class ImageResize(Transform):
         channel_dim: bool = True,
         intrinsics_key: NestedKey | None = None,
     ) -> None:
-        super().__init__(in_keys=list(in_keys), out_keys=list(in_keys if out_keys is None else out_keys))
+        super().__init__(
+            in_keys=list(in_keys), out_keys=list(in_keys if out_keys is None else out_keys)
+        )
+        if len(self.out_keys) != len(self.in_keys):
+            raise ValueError(
+                f"out_keys: got {self.out_keys}, expected one per in_key {self.in_keys}"
+            )
         if interpolation not in ("bilinear", "nearest", "area"):
-            raise ValueError(f"interpolation: got {interpolation!r}, expected 'bilinear', 'nearest' or 'area'")
+            raise ValueError(
+                f"interpolation: got {interpolation!r}, expected 'bilinear', 'nearest' or 'area'"
+            )
         self.height, self.width = int(height), int(width)
         self.interpolation = interpolation
         self.channel_dim = channel_dim
@@ -122,7 +130,13 @@ class ImageResize(Transform):
         dtype = image.dtype
         y = x.float()
         if self.interpolation == "bilinear":
-            y = F.interpolate(y, size=(self.height, self.width), mode="bilinear", align_corners=False, antialias=True)
+            y = F.interpolate(
+                y,
+                size=(self.height, self.width),
+                mode="bilinear",
+                align_corners=False,
+                antialias=True,
+            )
         else:
             y = F.interpolate(y, size=(self.height, self.width), mode=self.interpolation)
         if not dtype.is_floating_point:
@@ -133,7 +147,7 @@ class ImageResize(Transform):
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         in_hw = None
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             value = next_tensordict.get(in_key, default=None)
             if value is None:
                 continue
@@ -143,20 +157,25 @@ class ImageResize(Transform):
             k = next_tensordict.get(self.intrinsics_key)
             sampling = "nearest" if self.interpolation == "nearest" else "area"
             next_tensordict.set(
-                self.intrinsics_key, resize_intrinsics(k, in_hw, (self.height, self.width), sampling=sampling)
+                self.intrinsics_key,
+                resize_intrinsics(k, in_hw, (self.height, self.width), sampling=sampling),
             )
         return next_tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self._call(tensordict)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             spec = observation_spec[in_key]
-            observation_spec[out_key] = _respec(spec, torch.Size((*spec.shape[:-2], self.height, self.width)))
+            observation_spec[out_key] = _respec(
+                spec, torch.Size((*spec.shape[:-2], self.height, self.width))
+            )
         return observation_spec
 
     def __repr__(self) -> str:
@@ -204,7 +223,13 @@ class RandomCrop(Transform):
         channel_dim: bool = True,
         seed: int | None = None,
     ) -> None:
-        super().__init__(in_keys=list(in_keys), out_keys=list(in_keys if out_keys is None else out_keys))
+        super().__init__(
+            in_keys=list(in_keys), out_keys=list(in_keys if out_keys is None else out_keys)
+        )
+        if len(self.out_keys) != len(self.in_keys):
+            raise ValueError(
+                f"out_keys: got {self.out_keys}, expected one per in_key {self.in_keys}"
+            )
         self.height, self.width = int(height), int(width)
         self.channel_dim = channel_dim
         self.seed = seed
@@ -245,7 +270,7 @@ class RandomCrop(Transform):
         return out.reshape(*lead, *out.shape[1 if self.channel_dim else 2 :]).contiguous()
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             value = next_tensordict.get(in_key, default=None)
             if value is not None:
                 next_tensordict.set(out_key, self._apply_transform(value))
@@ -254,13 +279,17 @@ class RandomCrop(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self._call(tensordict)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         return self._call(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        for in_key, out_key in zip(self.in_keys, self.out_keys):
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             spec = observation_spec[in_key]
-            observation_spec[out_key] = _respec(spec, torch.Size((*spec.shape[:-2], self.height, self.width)))
+            observation_spec[out_key] = _respec(
+                spec, torch.Size((*spec.shape[:-2], self.height, self.width))
+            )
         return observation_spec
 
     def __repr__(self) -> str:

@@ -253,7 +253,9 @@ def depth_to_point_cloud(
         n = int(counts[f])
         if n == 0:
             if on_empty == "raise":
-                where = f"frame {tuple(torch.unravel_index(torch.tensor(f), batch)) if batch else ()}"
+                where = (
+                    f"frame {tuple(torch.unravel_index(torch.tensor(f), batch)) if batch else ()}"
+                )
                 raise ValueError(
                     f"depth: {where} has no valid point (finite depth in ({min_depth}, "
                     f"{max_depth}] inside workspace {workspace}); pass on_empty='zeros' "
@@ -386,7 +388,9 @@ class DepthToPointCloud(Transform):
         depth = tensordict.get(depth_key, default=None)
         if depth is None:
             present = sorted(str(k) for k in tensordict.keys(True, True))
-            raise KeyError(f"DepthToPointCloud: missing key {depth_key!r}; the input holds {present}")
+            raise KeyError(
+                f"DepthToPointCloud: missing key {depth_key!r}; the input holds {present}"
+            )
         intrinsics = tensordict.get(k_key)
         extrinsics = tensordict.get(e_key)
         rgb = tensordict.get(self.rgb_key) if self.rgb_key is not None else None
@@ -418,7 +422,9 @@ class DepthToPointCloud(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self._point_cloud(tensordict)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         return self._point_cloud(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
