@@ -162,7 +162,7 @@ PRESETS: dict[str, dict] = {
     # Sized for a 2-core CPU: small images and U-Net, DDIM sampling, fewer trials.
     "quick": dict(
         image_size=64, num_points=512, n_obs_steps=2, horizon=16, n_action_steps=8,
-        down_dims=(64, 128, 256), batch_size=32, num_epochs=12, steps_per_epoch=250,
+        down_dims=(64, 128, 256), batch_size=32, num_epochs=10, steps_per_epoch=250,
         lr=3e-4, warmup_steps=200, sampler="ddim", num_inference_steps=10,
         log_every=25, checkpoint_every=1000, eval_trials=50, gen_workers=2,
     ),

@@ -54,14 +54,36 @@ def test_training_writes_checkpoints_and_logs(uninterrupted):
     assert summary["steps"] == 10
 
 
-def test_resume_continues_exactly(uninterrupted, data_dir, tmp_path):
+def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, tmp_path):
+    # generate (fixture) -> train -> checkpoint -> interruption -> resume -> evaluate
     out = tmp_path / "resumed"
-    stopped = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--stop-at-step", "5")
+    stopped = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--stop-at-step", "5")
     assert '"stopped_at_step": 5' in stopped.stdout
-    assert not (out / "checkpoint.pt").exists()
-    resumed = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--resume")
+    assert not (out / "checkpoint.pt").exists() and not (out / "results.json").exists()
+    resumed = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--resume")
     assert '"step": 5' in resumed.stdout
     assert _losses(out) == _losses(uninterrupted)  # bit for bit, every step
+
+    report = json.loads((out / "results.json").read_text())
+    assert report["config"]["preset"] == "smoke" and report["train"]["steps"] == 10
+    cells = {(r["policy"], r["split"], r["masked_modality"]) for r in report["results"]}
+    for split in ("iid", "ood"):
+        assert {("dipole", split, m) for m in ("none", "rgb", "point_cloud")} | {("blind", split, "none")} <= cells
+    for r in report["results"]:
+        assert r["trials"] == 2 and 0 <= r["successes"] <= 2
+        assert r["success_rate"] == r["successes"] / r["trials"]
+        assert 0 < r["mean_episode_length"] <= 80
+    table = (out / "results.md").read_text()
+    assert "| close_box | L0 | iid | dipole | none |" in table and "blind replay" in table
+    assert (out / "success.png").stat().st_size > 1000
+    assert len(list((out / "videos").glob("*.mp4"))) == 2
+
+    # the separate command evaluates the saved checkpoint on another split
+    ev = _run(ROOT / "recipes" / "evaluate_checkpoint.py", out / "checkpoint.pt", "--split", "ood", "--trials", "2",
+              "--envs", "2", "--blind-data", data_dir / "close_box-L0-32px-64pts-seed42", "--out", tmp_path / "ev")
+    results = json.loads((tmp_path / "ev" / "results.json").read_text())["results"]
+    assert [(r["policy"], r["split"]) for r in results] == [("dipole", "ood"), ("blind", "ood")]
+    assert "| close_box | L0 | ood | dipole | none |" in ev.stdout
 
 
 def test_corrupt_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
