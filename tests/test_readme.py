@@ -1,0 +1,20 @@
+"""The README's commands and quickstart are what a newcomer runs: keep them working."""
+
+import re
+from pathlib import Path
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+CI = (Path(__file__).resolve().parents[1] / ".ci" / "run").read_text()
+
+
+def test_quickstart_runs():
+    code = re.search(r"```python\n(.*?)```", README, re.S).group(1)
+    namespace = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    out = namespace["out"]
+    assert out["action_pred"].shape == (8, 8, 9) and out["action_chunk"].shape == (8, 4, 9)
+
+
+def test_ci_runs_the_readme_test_command():
+    command = re.search(r"## Run the tests\n\n```bash\n(.*?)\n```", README, re.S).group(1).strip()
+    assert command in CI.splitlines()
