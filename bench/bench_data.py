@@ -44,7 +44,7 @@ from dipole_trl.transforms import (
     depth_to_point_cloud,
     fps_coverage,
 )
-from dipole_trl.transforms.fps import _fps_torch, _fps_torch_batched
+from dipole_trl.transforms.fps import _fps_torch
 
 # --------------------------------------------------------------------------- scene
 WORKSPACE = ((-0.45, -0.45, -0.005), (0.45, 0.45, 0.5))
@@ -151,10 +151,13 @@ def bench_fps(args) -> None:
         idx = _fps_torch(cloud, n_out, 0)
         rows.append(("torch exact, one frame (CPU)", med, best, fps_coverage(cloud, cloud[idx])))
         frames = 4
-        flat = pts.nan_to_num(0.0).unsqueeze(0).expand(frames, -1, -1).contiguous()
-        mask = keep.unsqueeze(0).expand(frames, -1).contiguous()
-        start = mask.float().multinomial(1).squeeze(1)
-        med, best = _time(lambda: _fps_torch_batched(flat, mask, n_out, start), 1)
+        batch = (depth.expand(frames, h, w), k.expand(frames, 3, 3), e.expand(frames, 4, 4))
+        med, best = _time(
+            lambda: depth_to_point_cloud(
+                *batch, num_points=n_out, workspace=WORKSPACE, fps_backend="torch"
+            ),
+            1,
+        )
         rows.append(
             (
                 f"torch exact batched, {frames} frames (CPU), per frame",

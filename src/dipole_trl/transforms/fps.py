@@ -65,12 +65,16 @@ def _fps_torch_batched(
     f, n, _ = points.shape
     rows = torch.arange(f, device=points.device)
     idx = torch.empty(f, num_samples, dtype=torch.long, device=points.device)
-    dist = torch.where(mask, float("inf"), -1.0).to(points.dtype)
+    invalid = ~mask
+    dist = torch.full((f, n), float("inf"), dtype=points.dtype, device=points.device)
+    dist.masked_fill_(invalid, -1.0)
+    d = torch.empty_like(dist)
     last = start.to(points.device)
     for i in range(num_samples):
         idx[:, i] = last
-        d = (points - points[rows, last].unsqueeze(1)).square_().sum(-1)
-        dist = torch.minimum(dist, d.masked_fill_(~mask, -1.0))
+        torch.sum((points - points[rows, last].unsqueeze(1)).square_(), -1, out=d)
+        d.masked_fill_(invalid, -1.0)
+        torch.minimum(dist, d, out=dist)
         last = dist.argmax(-1)
     return idx
 

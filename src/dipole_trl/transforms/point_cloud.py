@@ -241,10 +241,17 @@ def depth_to_point_cloud(
         backend = "fpsample" if depth.device.type == "cpu" else "torch"
     full = (counts >= num_points).nonzero().flatten().tolist()
     if backend == "torch" and full:
-        # One batched FPS over all full frames: the validity mask replaces compaction.
+        # One batched FPS over all full frames: valid points moved to the front (stable
+        # sort), padded to the largest count, the rest masked.
         sel = torch.tensor(full, device=depth.device)
-        start = torch.multinomial(flat_mask[sel].float().cpu(), 1, generator=generator).squeeze(1)
-        index[sel] = _fps_torch_batched(flat_pts[sel], flat_mask[sel], num_points, start)
+        sel_mask = flat_mask[sel]
+        order = torch.argsort((~sel_mask).to(torch.uint8), dim=1, stable=True)
+        order = order[:, : int(counts[sel].max())]
+        pts_c = torch.gather(flat_pts[sel], 1, order.unsqueeze(-1).expand(-1, -1, 3))
+        mask_c = torch.gather(sel_mask, 1, order)
+        start = torch.multinomial(mask_c.float().cpu(), 1, generator=generator).squeeze(1)
+        local = _fps_torch_batched(pts_c, mask_c, num_points, start)
+        index[sel] = torch.gather(order, 1, local)
         done = set(full)
         todo = [f for f in range(frames) if f not in done]
     else:
