@@ -96,7 +96,7 @@ def bench_preset(name: str, repeats: int, train_batches: list[int]) -> None:
     for b in train_batches:
         batch = make_batch(policy, b)
 
-        def step():
+        def step(batch=batch):
             opt.zero_grad(set_to_none=True)
             loss_fn(batch)["loss_diffusion"].backward()
             opt.step()

@@ -35,10 +35,11 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -428,6 +429,10 @@ def _make_logger(cfg: Config, out: Path):
     if cfg.logger == "csv":
         logger = CSVLogger(exp_name="train", log_dir=str(out / "logs"))
     elif cfg.logger == "wandb":
+        try:
+            import wandb  # noqa: F401
+        except ImportError as err:
+            raise ImportError("--logger wandb needs wandb: pip install -e '.[wandb]'") from err
         logger = WandbLogger(exp_name=Path(cfg.out).name, offline=not cfg.wandb_online,
                              save_dir=str(out / "logs"), project="dipole_trl")
     else:
@@ -443,4 +448,7 @@ def _shutdown(world: int) -> None:
 
 
 if __name__ == "__main__":
+    # SIGTERM (a scheduler's preemption) unwinds like Ctrl-C, so that collectors and
+    # worker processes shut down; the last periodic checkpoint is where --resume starts.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     main(parse_config(sys.argv[1:]))
