@@ -29,6 +29,17 @@ from dipole_trl.evaluation.rollout import _run
 from dipole_trl.keys import POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY
 
 IMAGE, POINTS, TO, TA = 32, 64, 2, 4
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # tiny convolutions: on a shared 2-core machine one thread avoids OpenMP contention
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 RESULT_KEYS = {
     "task",
     "level",
@@ -257,6 +268,23 @@ def test_masking_needs_an_encoder():
             masked_modality="depth",
             progress=False,
         )
+
+
+def test_a_policy_reading_a_missing_observation_is_refused_by_name():
+    policy = make_policy(
+        "dipole_early_fusion",
+        action_dim=9,
+        proprio_dim=9,
+        image_size=IMAGE,
+        num_points=POINTS,
+        down_dims=(16, 32, 64),
+        num_inference_steps=2,
+        n_obs_steps=TO,
+        horizon=8,
+        n_action_steps=TA,
+    )
+    with pytest.raises(KeyError, match="point_color"):
+        evaluate(policy, task="close_box", num_trials=1, num_envs=1, progress=False)
 
 
 @pytest.mark.slow

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from dipole_trl.envs.base import EPISODE_KEY
 from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, HistoryReader, make_eval_env
-from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY, RGB_KEY
+from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY, OBS_KEY, RGB_KEY
 from dipole_trl.modules.condition import MaskedModality
 
 __all__ = ["MaskedModality", "evaluate"]
@@ -277,6 +277,12 @@ def evaluate(
     n_obs_steps = attr(n_obs_steps, "n_obs_steps")
     n_action_steps = attr(n_action_steps, "n_action_steps")
     start = time.perf_counter()
+    env_kwargs = dict(env_kwargs or {})
+    # stack only the observations the policy reads (other keys, e.g. "expert_action", are
+    # read as they are); a missing one is refused by make_eval_env with the keys it has
+    env_kwargs.setdefault(
+        "history_keys", [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == OBS_KEY]
+    )
     env = make_eval_env(
         task,
         level,
@@ -289,7 +295,7 @@ def evaluate(
         parallel=parallel,
         variant=variant,
         max_steps=max_steps,
-        **(env_kwargs or {}),
+        **env_kwargs,
     )
     actor = MultiStepActorWrapper(
         HistoryReader(policy),
