@@ -408,3 +408,24 @@ def test_transform_missing_key_is_named():
     td = TensorDict({INTRINSICS_KEY: torch.eye(3)}, [])
     with pytest.raises(KeyError, match="depth"):
         DepthToPointCloud(8)(td)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_frames_use_the_batched_torch_fps():
+    k, e = _intrinsics().float(), _look_at(*CAMERAS["moved_tilted"]).float()
+    depth, _ = _render(k.double(), e.double(), box=BOX)
+    depth = depth.float().expand(3, H, W).cuda()
+    kk, ee = k.expand(3, 3, 3).cuda(), e.expand(3, 4, 4).cuda()
+    run = lambda: depth_to_point_cloud(  # noqa: E731
+        depth, kk, ee, num_points=256, workspace=WS, generator=torch.Generator().manual_seed(0)
+    )
+    out = run()
+    assert out.device.type == "cuda" and out.shape == (3, 256, 3)
+    assert torch.equal(out, run())
+    _assert_on_scene(out.cpu())
+    cpu = depth_to_point_cloud(depth.cpu(), kk.cpu(), ee.cpu(), num_points=256, workspace=WS)
+    pts = back_project(depth[0].cpu(), kk[0].cpu(), ee[0].cpu()).reshape(-1, 3)
+    lo, hi = torch.tensor(WS[0]), torch.tensor(WS[1])
+    pts = pts[torch.isfinite(pts).all(-1) & ((pts >= lo) & (pts <= hi)).all(-1)]
+    assert fps_coverage(pts, out[0].cpu()) <= 1.1 * fps_coverage(pts, cpu[0])
