@@ -429,3 +429,47 @@ def test_cuda_frames_use_the_batched_torch_fps():
     lo, hi = torch.tensor(WS[0]), torch.tensor(WS[1])
     pts = pts[torch.isfinite(pts).all(-1) & ((pts >= lo) & (pts <= hi)).all(-1)]
     assert fps_coverage(pts, out[0].cpu()) <= 1.1 * fps_coverage(pts, cpu[0])
+
+
+_MJCF = """
+<mujoco>
+  <visual><quality offsamples="0" shadowsize="512"/><map znear="0.01" zfar="20"/></visual>
+  <worldbody>
+    <geom type="plane" size="3 3 0.1" pos="0 0 0.02"/>
+    <geom type="box" size="0.1 0.08 0.06" pos="0.1 -0.05 0.08"/>
+    <camera name="cam" pos="0.9 -0.7 0.8" xyaxes="0.6 0.8 0 -0.45 0.34 0.83" fovy="50"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_mujoco_rendered_depth_lands_on_the_true_plane_and_box():
+    mujoco = pytest.importorskip("mujoco")
+    model = mujoco.MjModel.from_xml_string(_MJCF)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    try:
+        renderer = mujoco.Renderer(model, H, W)
+    except Exception as err:  # no GL on this machine
+        pytest.skip(f"MuJoCo cannot render here: {err}")
+    renderer.enable_depth_rendering()
+    renderer.update_scene(data, camera="cam")
+    depth = torch.from_numpy(renderer.render().copy())
+    renderer.close()
+    k = _intrinsics(H, W, float(model.cam_fovy[0])).float()
+    e = torch.eye(4)
+    e[:3, :3] = torch.from_numpy(data.cam_xmat[0].reshape(3, 3).copy()).float()
+    e[:3, 3] = torch.from_numpy(data.cam_xpos[0].copy()).float()
+    box = ((0.0, -0.13, 0.02), (0.2, 0.03, 0.14))
+    scene = lambda p: (
+        (_dist_to_box_surface(p.double(), *box) < 1e-3) | ((p[..., 2] - 0.02).abs() < 1e-3)
+    )  # noqa: E731
+    hit = depth.reshape(-1) < 10.0  # the rest is background, rendered at the far plane
+    pts = back_project(depth, k, e).reshape(-1, 3)[hit]
+    on_box = _dist_to_box_surface(pts.double(), *box) < 1e-3
+    assert on_box.sum() > 30 and hit.float().mean() > 0.9
+    assert scene(pts).all()  # every pixel within 1 mm of the true plane or box
+    pc = depth_to_point_cloud(
+        depth, k, e, num_points=512, generator=torch.Generator().manual_seed(0)
+    )
+    assert scene(pc).all()  # max_depth=10 m drops the far-plane background
