@@ -83,12 +83,40 @@ def bench_preset(name: str, repeats: int, train_batches: list[int]) -> None:
     noisy = torch.randn(1, policy.horizon, policy.action_dim)
     rows = []
     with torch.inference_mode():
-        rows.append(("U-Net forward, batch 1", timed(lambda: policy.predict_noise(noisy, torch.tensor(5), cond), repeats * 5)))
-        rows.append(("RGB encoder, batch 1 x 1 frame", timed(lambda: policy.obs_encoder.rgb_encoder(torch.randn(1, 3, policy.image_size, policy.image_size)), repeats * 3)))
-        rows.append(("point encoder, batch 1 x 1 cloud", timed(lambda: policy.obs_encoder.point_encoder(torch.randn(1, policy.num_points, 3)), repeats * 3)))
+        rows.append(
+            (
+                "U-Net forward, batch 1",
+                timed(lambda: policy.predict_noise(noisy, torch.tensor(5), cond), repeats * 5),
+            )
+        )
+        rows.append(
+            (
+                "RGB encoder, batch 1 x 1 frame",
+                timed(
+                    lambda: policy.obs_encoder.rgb_encoder(
+                        torch.randn(1, 3, policy.image_size, policy.image_size)
+                    ),
+                    repeats * 3,
+                ),
+            )
+        )
+        rows.append(
+            (
+                "point encoder, batch 1 x 1 cloud",
+                timed(
+                    lambda: policy.obs_encoder.point_encoder(torch.randn(1, policy.num_points, 3)),
+                    repeats * 3,
+                ),
+            )
+        )
         for sampler, steps in (("ddpm", 100), ("ddim", 10)):
             policy.sampler, policy.num_inference_steps = sampler, steps
-            rows.append((f"one chunk, batch 1, {sampler.upper()}-{steps} (encode + sample)", timed(lambda: policy(one.clone()), repeats)))
+            rows.append(
+                (
+                    f"one chunk, batch 1, {sampler.upper()}-{steps} (encode + sample)",
+                    timed(lambda: policy(one.clone()), repeats),
+                )
+            )
 
     policy.train()
     loss_fn = DiffusionLoss(policy)
@@ -101,21 +129,30 @@ def bench_preset(name: str, repeats: int, train_batches: list[int]) -> None:
             loss_fn(batch)["loss_diffusion"].backward()
             opt.step()
 
-        rows.append((f"training step, batch {b} (forward + backward + AdamW)", timed(step, max(1, repeats // 2))))
+        rows.append(
+            (
+                f"training step, batch {b} (forward + backward + AdamW)",
+                timed(step, max(1, repeats // 2)),
+            )
+        )
     print("\n| measurement | time |\n|---|---:|")
     for label, seconds in rows:
         print(f"| {label} | {seconds * 1e3:,.1f} ms |")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--preset", choices=["all", *PRESETS], default="all")
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--train-batches", type=int, nargs="+", default=[8, 32])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or platform.machine()}")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or platform.machine()}"
+    )
     for name in PRESETS if args.preset == "all" else [args.preset]:
         bench_preset(name, args.repeats, args.train_batches)
 

@@ -25,23 +25,41 @@ from dipole_trl.eval import blind_replay, evaluate, plot_success, results_table
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("checkpoint", help="a checkpoint written by recipes/offline_dipole.py")
     parser.add_argument("--task", default=None, help="benchmark task (default: the checkpoint's)")
     parser.add_argument("--level", default=None, help="L0, L1 or L2 (default: the checkpoint's)")
     parser.add_argument("--split", nargs="+", default=["iid", "ood"], help="iid and/or ood")
-    parser.add_argument("--masked", nargs="+", default=["none"], help="none, rgb and/or point_cloud")
-    parser.add_argument("--variant", default=None, help="a zero-shot variant of dipole_trl.envs.VARIANTS")
+    parser.add_argument(
+        "--masked", nargs="+", default=["none"], help="none, rgb and/or point_cloud"
+    )
+    parser.add_argument(
+        "--variant", default=None, help="a zero-shot variant of dipole_trl.envs.VARIANTS"
+    )
     parser.add_argument("--trials", type=int, default=100, help="trials per split and masking")
     parser.add_argument("--envs", type=int, default=10, help="environments stepped together")
     parser.add_argument("--parallel", action="store_true", help="environments in worker processes")
-    parser.add_argument("--seed", type=int, default=None, help="evaluation stream (default: as in training)")
-    parser.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="override the sampler")
-    parser.add_argument("--num-inference-steps", type=int, default=None, help="override the denoising steps")
-    parser.add_argument("--raw", action="store_true", help="evaluate the trained weights, not the EMA")
-    parser.add_argument("--blind-data", default=None, help="demonstration dataset for the blind baseline")
+    parser.add_argument(
+        "--seed", type=int, default=None, help="evaluation stream (default: as in training)"
+    )
+    parser.add_argument(
+        "--sampler", choices=["ddpm", "ddim"], default=None, help="override the sampler"
+    )
+    parser.add_argument(
+        "--num-inference-steps", type=int, default=None, help="override the denoising steps"
+    )
+    parser.add_argument(
+        "--raw", action="store_true", help="evaluate the trained weights, not the EMA"
+    )
+    parser.add_argument(
+        "--blind-data", default=None, help="demonstration dataset for the blind baseline"
+    )
     parser.add_argument("--videos", type=int, default=0, help="rollout videos per split")
-    parser.add_argument("--out", default=None, help="where to write results (default: next to the checkpoint)")
+    parser.add_argument(
+        "--out", default=None, help="where to write results (default: next to the checkpoint)"
+    )
     args = parser.parse_args(argv)
 
     state = load_checkpoint(args.checkpoint)
@@ -64,15 +82,34 @@ def main(argv: list[str] | None = None) -> list[dict]:
         blind_source = DemonstrationBuffer(args.blind_data, horizon=1)
     results = []
     for split in args.split:
-        common = dict(task=task, level=level, split=split, num_trials=args.trials, num_envs=args.envs,
-                      seed=seed + (0 if split == "iid" else 1), parallel=args.parallel, variant=args.variant)
+        common = dict(
+            task=task,
+            level=level,
+            split=split,
+            num_trials=args.trials,
+            num_envs=args.envs,
+            seed=seed + (0 if split == "iid" else 1),
+            parallel=args.parallel,
+            variant=args.variant,
+        )
         for masked in args.masked:
-            results.append({"policy": state["policy"]["name"], **evaluate(
-                policy, masked_modality=masked, video_dir=out / "videos" if args.videos else None,
-                num_videos=args.videos, **common)})
+            results.append(
+                {
+                    "policy": state["policy"]["name"],
+                    **evaluate(
+                        policy,
+                        masked_modality=masked,
+                        video_dir=out / "videos" if args.videos else None,
+                        num_videos=args.videos,
+                        **common,
+                    ),
+                }
+            )
         if blind_source is not None:
             results.append(blind_replay(blind_source, **common))
-    (out / "results.json").write_text(json.dumps({"checkpoint": str(args.checkpoint), "results": results}, indent=2))
+    (out / "results.json").write_text(
+        json.dumps({"checkpoint": str(args.checkpoint), "results": results}, indent=2)
+    )
     table = results_table(results)
     (out / "results.md").write_text(table + "\n")
     plot_success(results, out / "success.png")

@@ -162,31 +162,64 @@ PRESETS: dict[str, dict] = {
     "paper": {},
     # Sized for a 2-core CPU: small images and U-Net, DDIM sampling, fewer trials.
     "quick": dict(
-        image_size=64, num_points=512, n_obs_steps=2, horizon=16, n_action_steps=8,
-        down_dims=(64, 128, 256), batch_size=32, num_epochs=10, steps_per_epoch=250,
-        lr=3e-4, warmup_steps=200, sampler="ddim", num_inference_steps=10,
-        log_every=25, checkpoint_every=1000, eval_trials=50, gen_workers=2,
+        image_size=64,
+        num_points=512,
+        n_obs_steps=2,
+        horizon=16,
+        n_action_steps=8,
+        down_dims=(64, 128, 256),
+        batch_size=32,
+        num_epochs=10,
+        steps_per_epoch=250,
+        lr=3e-4,
+        warmup_steps=200,
+        sampler="ddim",
+        num_inference_steps=10,
+        log_every=25,
+        checkpoint_every=1000,
+        eval_trials=50,
+        gen_workers=2,
     ),
     # The whole pipeline in about a minute: nothing learns, everything runs.
     "smoke": dict(
-        image_size=32, num_points=64, n_obs_steps=2, horizon=8, n_action_steps=4,
-        down_dims=(16, 32, 64), num_demos=3, batch_size=4, num_epochs=2, steps_per_epoch=5,
-        warmup_steps=2, sampler="ddim", num_inference_steps=2, log_every=1,
-        checkpoint_every=5, eval_trials=2, eval_envs=2, num_videos=1,
+        image_size=32,
+        num_points=64,
+        n_obs_steps=2,
+        horizon=8,
+        n_action_steps=4,
+        down_dims=(16, 32, 64),
+        num_demos=3,
+        batch_size=4,
+        num_epochs=2,
+        steps_per_epoch=5,
+        warmup_steps=2,
+        sampler="ddim",
+        num_inference_steps=2,
+        log_every=1,
+        checkpoint_every=5,
+        eval_trials=2,
+        eval_envs=2,
+        num_videos=1,
     ),
 }
 
 
 def parse_config(argv: list[str] | None = None) -> Config:
     """``--preset`` first, then every other flag over it."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     docs = _field_docs()
     for f in dataclasses.fields(Config):
         flag = "--" + f.name.replace("_", "-")
         if f.type in ("bool", bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=docs.get(f.name))
+            parser.add_argument(
+                flag, action=argparse.BooleanOptionalAction, default=None, help=docs.get(f.name)
+            )
         elif "tuple" in str(f.type):
-            parser.add_argument(flag, type=str, default=None, help=docs.get(f.name) + " (comma-separated)")
+            parser.add_argument(
+                flag, type=str, default=None, help=docs.get(f.name) + " (comma-separated)"
+            )
         else:
             kind = {"int": int, "float": float, "str": str}[str(f.type)]
             parser.add_argument(flag, type=kind, default=None, help=docs.get(f.name))
@@ -214,19 +247,31 @@ def _field_docs() -> dict[str, str]:
     body = tree.body[0].body
     docs = {}
     for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+        ):
             docs[node.target.id] = nxt.value.value
     return docs
 
 
 def dataset_dir(cfg: Config) -> Path:
-    return Path(cfg.data_dir) / f"{cfg.task}-{cfg.level}-{cfg.image_size}px-{cfg.num_points}pts-seed{cfg.seed}"
+    return (
+        Path(cfg.data_dir)
+        / f"{cfg.task}-{cfg.level}-{cfg.image_size}px-{cfg.num_points}pts-seed{cfg.seed}"
+    )
 
 
 def git_commit() -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).parent)
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        )
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None
@@ -263,8 +308,16 @@ def main(cfg: Config) -> dict | None:
         if have < cfg.num_demos:
             from dipole_trl.envs.generate import generate
 
-            summary = generate(cfg.task, cfg.level, cfg.num_demos, str(data), workers=cfg.gen_workers,
-                               seed=cfg.seed, image_size=cfg.image_size, num_points=cfg.num_points)
+            summary = generate(
+                cfg.task,
+                cfg.level,
+                cfg.num_demos,
+                str(data),
+                workers=cfg.gen_workers,
+                seed=cfg.seed,
+                image_size=cfg.image_size,
+                num_points=cfg.num_points,
+            )
             print(json.dumps({"generated": summary}))
     if world > 1:
         dist.barrier()
@@ -274,8 +327,14 @@ def main(cfg: Config) -> dict | None:
     # prefetches (more threads would race on the sampler and break exact resumption).
     episodes = list(range(cfg.num_demos))[rank::world]
     buffer = DemonstrationBuffer(
-        data, horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
-        batch_size=cfg.batch_size // world, prefetch=1, seed=cfg.seed + rank, episodes=episodes,
+        data,
+        horizon=cfg.horizon,
+        n_obs_steps=cfg.n_obs_steps,
+        n_action_steps=cfg.n_action_steps,
+        batch_size=cfg.batch_size // world,
+        prefetch=1,
+        seed=cfg.seed + rank,
+        episodes=episodes,
     )
     stats = buffer.normalizer_stats()
     action_dim = int(stats[ACTION_KEY]["min"].numel())
@@ -283,10 +342,18 @@ def main(cfg: Config) -> dict | None:
 
     # ------------------------------------------------------------------ policy
     spec = policy_spec(
-        cfg.model, action_dim=action_dim, proprio_dim=proprio_dim, image_size=cfg.image_size,
-        num_points=cfg.num_points, n_obs_steps=cfg.n_obs_steps, horizon=cfg.horizon,
-        n_action_steps=cfg.n_action_steps, down_dims=cfg.down_dims, dropout_p=cfg.dropout_p,
-        sampler=cfg.sampler, num_inference_steps=cfg.num_inference_steps,
+        cfg.model,
+        action_dim=action_dim,
+        proprio_dim=proprio_dim,
+        image_size=cfg.image_size,
+        num_points=cfg.num_points,
+        n_obs_steps=cfg.n_obs_steps,
+        horizon=cfg.horizon,
+        n_action_steps=cfg.n_action_steps,
+        down_dims=cfg.down_dims,
+        dropout_p=cfg.dropout_p,
+        sampler=cfg.sampler,
+        num_inference_steps=cfg.num_inference_steps,
     )
     policy = build_policy(spec)  # same seed on every rank: same initial weights
     policy.set_normalization(stats)
@@ -294,13 +361,20 @@ def main(cfg: Config) -> dict | None:
 
     # ------------------------------------------------------------------ loss, optimizer, EMA
     loss_module = DiffusionLoss(policy)
-    optimizer = make_optimizer(policy, lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
-    scheduler = make_lr_scheduler(optimizer, num_training_steps=cfg.total_steps, num_warmup_steps=cfg.warmup_steps)
+    optimizer = make_optimizer(
+        policy, lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay
+    )
+    scheduler = make_lr_scheduler(
+        optimizer, num_training_steps=cfg.total_steps, num_warmup_steps=cfg.warmup_steps
+    )
     ema = EMA(policy, power=cfg.ema_power, max_decay=cfg.ema_max_decay)
     # DDP wraps the loss: its forward is the one call that touches every parameter.
     train_loss = (
-        torch.nn.parallel.DistributedDataParallel(loss_module, device_ids=[device] if device.type == "cuda" else None)
-        if world > 1 else loss_module
+        torch.nn.parallel.DistributedDataParallel(
+            loss_module, device_ids=[device] if device.type == "cuda" else None
+        )
+        if world > 1
+        else loss_module
     )
 
     # ------------------------------------------------------------------ resume
@@ -336,16 +410,26 @@ def main(cfg: Config) -> dict | None:
             dist.all_gather_object(gathered, rng)
             rng = gathered
         if is_main:
-            save_checkpoint(path, {
-                "policy": spec, "model": policy.state_dict(), "ema": ema.state_dict(),
-                "optimizer": optimizer.state_dict(), "lr_scheduler": scheduler.state_dict(),
-                "step": step, "rng": rng, "config": dataclasses.asdict(cfg),
-                "extra": {"commit": git_commit(), "dataset": str(data)},
-            })
+            save_checkpoint(
+                path,
+                {
+                    "policy": spec,
+                    "model": policy.state_dict(),
+                    "ema": ema.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "lr_scheduler": scheduler.state_dict(),
+                    "step": step,
+                    "rng": rng,
+                    "config": dataclasses.asdict(cfg),
+                    "extra": {"commit": git_commit(), "dataset": str(data)},
+                },
+            )
 
     # ------------------------------------------------------------------ training loop
     policy.train()
-    bar = tqdm(total=cfg.total_steps, initial=step, desc="train", disable=not is_main, dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.total_steps, initial=step, desc="train", disable=not is_main, dynamic_ncols=True
+    )
     while step < cfg.total_steps:
         t0 = time.perf_counter()
         batch = buffer.sample().to(device)
@@ -380,7 +464,9 @@ def main(cfg: Config) -> dict | None:
     save(ckpt_path)
     summary = {"steps": step, "final_loss": loss.item(), "ranks": world}
     if world > 1:  # the ranks must hold identical weights after every synchronized step
-        checksum = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum().item()
+        checksum = (
+            torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum().item()
+        )
         sums = [None] * world
         dist.all_gather_object(sums, checksum)
         summary["param_checksums"] = sums
@@ -401,15 +487,37 @@ def main(cfg: Config) -> dict | None:
     results = []
     for split in ("iid", "ood"):
         eval_seed = cfg.seed + 1_000 + (0 if split == "iid" else 1)  # never the demos' stream
-        common = dict(task=cfg.task, level=cfg.level, split=split, num_trials=cfg.eval_trials,
-                      num_envs=cfg.eval_envs, seed=eval_seed, parallel=cfg.eval_parallel)
+        common = dict(
+            task=cfg.task,
+            level=cfg.level,
+            split=split,
+            num_trials=cfg.eval_trials,
+            num_envs=cfg.eval_envs,
+            seed=eval_seed,
+            parallel=cfg.eval_parallel,
+        )
         for masked in maskings:
             videos = out / "videos" if masked == "none" and cfg.num_videos else None
-            results.append({"policy": cfg.model, **evaluate(
-                eval_policy, masked_modality=masked, video_dir=videos, num_videos=cfg.num_videos, **common)})
+            results.append(
+                {
+                    "policy": cfg.model,
+                    **evaluate(
+                        eval_policy,
+                        masked_modality=masked,
+                        video_dir=videos,
+                        num_videos=cfg.num_videos,
+                        **common,
+                    ),
+                }
+            )
         if cfg.eval_blind:
             results.append(blind_replay(buffer, **common))
-    report = {"config": dataclasses.asdict(cfg), "commit": git_commit(), "train": summary, "results": results}
+    report = {
+        "config": dataclasses.asdict(cfg),
+        "commit": git_commit(),
+        "train": summary,
+        "results": results,
+    }
     (out / "results.json").write_text(json.dumps(report, indent=2))
     table = results_table(results)
     (out / "results.md").write_text(f"# {cfg.model} on {cfg.task} {cfg.level}\n\n{table}\n")
@@ -433,8 +541,12 @@ def _make_logger(cfg: Config, out: Path):
             import wandb  # noqa: F401
         except ImportError as err:
             raise ImportError("--logger wandb needs wandb: pip install -e '.[wandb]'") from err
-        logger = WandbLogger(exp_name=Path(cfg.out).name, offline=not cfg.wandb_online,
-                             save_dir=str(out / "logs"), project="dipole_trl")
+        logger = WandbLogger(
+            exp_name=Path(cfg.out).name,
+            offline=not cfg.wandb_online,
+            save_dir=str(out / "logs"),
+            project="dipole_trl",
+        )
     else:
         raise ValueError(f"--logger: got {cfg.logger!r}, expected 'csv' or 'wandb'")
     logger.log_hparams({k: str(v) for k, v in dataclasses.asdict(cfg).items()})

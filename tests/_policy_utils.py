@@ -13,7 +13,9 @@ PROPRIO_DIM = 9
 
 
 def make_small_policy(name: str = "dipole", **overrides):
-    return make_policy(name, action_dim=ACTION_DIM, proprio_dim=PROPRIO_DIM, **{**SMALL, **overrides})
+    return make_policy(
+        name, action_dim=ACTION_DIM, proprio_dim=PROPRIO_DIM, **{**SMALL, **overrides}
+    )
 
 
 def make_obs(batch=(2,), *, n_obs_steps=3, image_size=32, num_points=64, horizon=8, generator=None):
@@ -21,7 +23,13 @@ def make_obs(batch=(2,), *, n_obs_steps=3, image_size=32, num_points=64, horizon
     g = generator
     return TensorDict(
         {
-            keys.RGB_KEY: torch.randint(0, 256, (*batch, n_obs_steps, 3, image_size, image_size), dtype=torch.uint8, generator=g),
+            keys.RGB_KEY: torch.randint(
+                0,
+                256,
+                (*batch, n_obs_steps, 3, image_size, image_size),
+                dtype=torch.uint8,
+                generator=g,
+            ),
             keys.POINT_CLOUD_KEY: torch.randn(*batch, n_obs_steps, num_points, 3, generator=g),
             keys.POINT_COLOR_KEY: torch.rand(*batch, n_obs_steps, num_points, 3, generator=g),
             keys.PROPRIO_KEY: torch.randn(*batch, n_obs_steps, PROPRIO_DIM, generator=g),

@@ -32,7 +32,10 @@ def test_round_trip_rebuilds_the_policy_with_ema_weights(tmp_path):
     with torch.no_grad():
         for p in policy.parameters():
             p.add_(1.0)
-    path = save_checkpoint(tmp_path / "c.pt", {"policy": _spec(), "model": policy.state_dict(), "ema": ema.state_dict(), "step": 3})
+    path = save_checkpoint(
+        tmp_path / "c.pt",
+        {"policy": _spec(), "model": policy.state_dict(), "ema": ema.state_dict(), "step": 3},
+    )
     assert path.exists() and not list(tmp_path.glob(".*.tmp"))
     restored = load_policy(path)
     assert not restored.training
@@ -58,7 +61,9 @@ def test_rng_state_round_trip(tmp_path):
 
 
 def test_corrupt_partial_and_foreign_files_are_refused(tmp_path):
-    path = save_checkpoint(tmp_path / "c.pt", {"policy": _spec(), "model": build_policy(_spec()).state_dict()})
+    path = save_checkpoint(
+        tmp_path / "c.pt", {"policy": _spec(), "model": build_policy(_spec()).state_dict()}
+    )
     data = path.read_bytes()
     (tmp_path / "partial.pt").write_bytes(data[: len(data) // 2])
     with pytest.raises(CheckpointError, match="partial.pt is corrupt or partial"):
@@ -76,7 +81,10 @@ def test_corrupt_partial_and_foreign_files_are_refused(tmp_path):
 def test_mismatched_checkpoint_is_refused(tmp_path):
     path = save_checkpoint(tmp_path / "c.pt", {"policy": _spec()})
     other = policy_spec("dipole", action_dim=9, proprio_dim=9, **SMALL)
-    with pytest.raises(CheckpointError, match="does not match this run: 'policy' is .*pc_dp3.* in the checkpoint and .*'dipole'"):
+    with pytest.raises(
+        CheckpointError,
+        match="does not match this run: 'policy' is .*pc_dp3.* in the checkpoint and .*'dipole'",
+    ):
         load_checkpoint(path, expect={"policy": other})
     assert load_checkpoint(path, expect={"policy": _spec()})["policy"]["name"] == "pc_dp3"
 

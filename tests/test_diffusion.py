@@ -9,13 +9,24 @@ from dipole_trl.modules.diffusion import cosine_betas
 
 
 def _diffusers_ddpm():
-    return DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                         variance_type="fixed_small", prediction_type="epsilon")
+    return DDPMScheduler(
+        num_train_timesteps=100,
+        beta_schedule="squaredcos_cap_v2",
+        clip_sample=True,
+        variance_type="fixed_small",
+        prediction_type="epsilon",
+    )
 
 
 def _diffusers_ddim():
-    return DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                         set_alpha_to_one=True, steps_offset=0, prediction_type="epsilon")
+    return DDIMScheduler(
+        num_train_timesteps=100,
+        beta_schedule="squaredcos_cap_v2",
+        clip_sample=True,
+        set_alpha_to_one=True,
+        steps_offset=0,
+        prediction_type="epsilon",
+    )
 
 
 def test_schedule_closed_form():
@@ -23,7 +34,9 @@ def test_schedule_closed_form():
     f = lambda t: math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2  # noqa: E731
     expected = torch.tensor([f((i + 1) / 100) / f(0) for i in range(100)])
     # the last beta is capped at 0.999, everything before follows alpha_bar exactly
-    torch.testing.assert_close(sched.alphas_cumprod[:-1].double(), expected[:-1].double(), rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(
+        sched.alphas_cumprod[:-1].double(), expected[:-1].double(), rtol=1e-5, atol=1e-7
+    )
     assert sched.betas.max() <= 0.999 and sched.betas.min() > 0
     assert (sched.alphas_cumprod.diff() < 0).all()
     assert cosine_betas(100)[-1].item() == pytest.approx(0.999)
@@ -39,7 +52,9 @@ def test_schedule_equals_diffusion_policy_scheduler():
 def test_add_noise_matches_reference():
     ref, sched = _diffusers_ddpm(), NoiseScheduler(100)
     x0, eps, t = torch.randn(5, 8, 9), torch.randn(5, 8, 9), torch.tensor([0, 1, 50, 98, 99])
-    torch.testing.assert_close(sched.add_noise(x0, eps, t), ref.add_noise(x0, eps, t), rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        sched.add_noise(x0, eps, t), ref.add_noise(x0, eps, t), rtol=0, atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("t", [99, 60, 1, 0])
@@ -75,7 +90,9 @@ def test_full_ddpm_sampling_matches_reference_loop():
     x = torch.randn(2, 8, 9, generator=g)
     for t in ref.timesteps:
         x = ref.step(denoise(x, t), t, x, generator=g).prev_sample
-    ours = sched.sample(denoise, (2, 8, 9), sampler="ddpm", generator=torch.Generator().manual_seed(3))
+    ours = sched.sample(
+        denoise, (2, 8, 9), sampler="ddpm", generator=torch.Generator().manual_seed(3)
+    )
     torch.testing.assert_close(ours, x, rtol=0, atol=1e-5)
 
 

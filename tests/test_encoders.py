@@ -46,7 +46,12 @@ def test_resnet18_rejects_small_or_wrong_channels():
 def test_pointnet_architecture_and_any_number_of_points():
     enc = PointNetEncoder()
     linears = [m for m in enc.modules() if isinstance(m, torch.nn.Linear)]
-    assert [(m.in_features, m.out_features) for m in linears] == [(3, 64), (64, 128), (128, 256), (256, 128)]
+    assert [(m.in_features, m.out_features) for m in linears] == [
+        (3, 64),
+        (64, 128),
+        (128, 256),
+        (256, 128),
+    ]
     assert sum(isinstance(m, torch.nn.LayerNorm) for m in enc.modules()) == 4
     for n in (1, 17, 4096):
         assert enc(torch.randn(2, 3, n, 3)).shape == (2, 3, 128)

@@ -11,7 +11,10 @@ def test_keys_are_declared_once_and_distinct():
     values = [getattr(keys, n) for n in names]
     assert len(set(values)) == len(values)
     for n in names:
-        assert str(getattr(keys, n)[-1] if isinstance(getattr(keys, n), tuple) else getattr(keys, n)) in keys.__doc__
+        assert (
+            str(getattr(keys, n)[-1] if isinstance(getattr(keys, n), tuple) else getattr(keys, n))
+            in keys.__doc__
+        )
 
 
 def test_validate_entry():
@@ -21,5 +24,8 @@ def test_validate_entry():
         validate_entry(td, keys.PROPRIO_KEY, trailing=(4, None), layout="L")
     with pytest.raises(TypeError, match="expected torch.uint8"):
         validate_entry(td, keys.PROPRIO_KEY, dtype=torch.uint8, trailing=(3, 9))
-    with pytest.raises(KeyError, match=r"missing key \('observation', 'rgb'\); the input holds: \('observation', 'proprio'\)"):
+    with pytest.raises(
+        KeyError,
+        match=r"missing key \('observation', 'rgb'\); the input holds: \('observation', 'proprio'\)",
+    ):
         validate_entry(td, keys.RGB_KEY)

@@ -53,7 +53,9 @@ def test_set_keys_and_missing_keys():
     assert torch.isfinite(loss_fn(batch)["loss_diffusion"])
     assert "target" in loss_fn.in_keys
     batch[keys.ACTION_PAD_KEY] = torch.zeros(2, 8)  # float, not bool
-    with pytest.raises(TypeError, match="'action_is_pad': got dtype torch.float32, expected torch.bool"):
+    with pytest.raises(
+        TypeError, match="'action_is_pad': got dtype torch.float32, expected torch.bool"
+    ):
         loss_fn(batch)
 
 

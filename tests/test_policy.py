@@ -47,9 +47,17 @@ def test_every_variant_unet_size_at_paper_settings(name):
 def test_variants_differ_as_named():
     enc = {n: make_small_policy(n).obs_encoder for n in POLICY_NAMES}
     assert enc["dipole_no_dropout"].dropout.p == 0.0
-    assert enc["dipole_no_residual"].fusion.residual is False and enc["dipole"].fusion.residual is True
-    assert type(enc["dipole_concat"].fusion).__name__ == "ConcatFusion" and enc["dipole_concat"].dropout.p == 0.2
-    assert enc["dipole_early_fusion"].rgb_encoder is None and enc["dipole_early_fusion"].point_encoder.in_channels == 6
+    assert (
+        enc["dipole_no_residual"].fusion.residual is False and enc["dipole"].fusion.residual is True
+    )
+    assert (
+        type(enc["dipole_concat"].fusion).__name__ == "ConcatFusion"
+        and enc["dipole_concat"].dropout.p == 0.2
+    )
+    assert (
+        enc["dipole_early_fusion"].rgb_encoder is None
+        and enc["dipole_early_fusion"].point_encoder.in_channels == 6
+    )
     assert enc["rgb_resnet18"].point_encoder is None and enc["pc_dp3"].rgb_encoder is None
 
 
@@ -78,7 +86,9 @@ def test_batch_layouts(batch):
 
 
 def test_custom_keys():
-    policy = make_small_policy("pc_dp3", point_cloud_key=("obs", "pts"), proprio_key="q", action_chunk_key="act_chunk")
+    policy = make_small_policy(
+        "pc_dp3", point_cloud_key=("obs", "pts"), proprio_key="q", action_chunk_key="act_chunk"
+    )
     obs = make_obs((2,))
     td = TensorDict({("obs", "pts"): obs[keys.POINT_CLOUD_KEY], "q": obs[keys.PROPRIO_KEY]}, [2])
     assert policy.eval()(td)["act_chunk"].shape == (2, 4, ACTION_DIM)
@@ -99,10 +109,12 @@ def test_same_seed_same_output_and_real_sampling():
 def test_ddim_on_the_same_weights_and_denormalization():
     policy = make_small_policy().eval()
     low, high = torch.linspace(10, 18, ACTION_DIM), torch.linspace(11, 30, ACTION_DIM)
-    policy.set_normalization({
-        keys.ACTION_KEY: {"min": low, "max": high},
-        keys.PROPRIO_KEY: {"min": -torch.ones(PROPRIO_DIM), "max": torch.ones(PROPRIO_DIM)},
-    })
+    policy.set_normalization(
+        {
+            keys.ACTION_KEY: {"min": low, "max": high},
+            keys.PROPRIO_KEY: {"min": -torch.ones(PROPRIO_DIM), "max": torch.ones(PROPRIO_DIM)},
+        }
+    )
     for sampler, steps in (("ddpm", 8), ("ddim", 4)):
         policy.sampler, policy.num_inference_steps = sampler, steps
         pred = policy(make_obs((16,)))[keys.ACTION_PRED_KEY]
@@ -116,13 +128,19 @@ def test_normalization_round_trip_and_travels_in_state_dict():
     stats = {
         "action": {"min": torch.arange(9.0), "max": torch.arange(9.0) * 2 + 1},
         ("observation", "proprio"): {"min": torch.zeros(9), "max": torch.full((9,), 4.0)},
-        keys.POINT_CLOUD_KEY: {"min": torch.tensor([-1.0, -1.0, 0.0]), "max": torch.tensor([1.0, 1.0, 0.0])},
+        keys.POINT_CLOUD_KEY: {
+            "min": torch.tensor([-1.0, -1.0, 0.0]),
+            "max": torch.tensor([1.0, 1.0, 0.0]),
+        },
     }
     policy.set_normalization(stats)
     a = torch.rand(5, 8, 9) * 10
     torch.testing.assert_close(policy.unnormalize_action(policy.normalize_action(a)), a)
     torch.testing.assert_close(policy.normalize_action(torch.arange(9.0)), -torch.ones(9))
-    torch.testing.assert_close(policy.point_normalizer.normalize(torch.tensor([1.0, -1.0, 0.0])), torch.tensor([1.0, -1.0, 0.0]))
+    torch.testing.assert_close(
+        policy.point_normalizer.normalize(torch.tensor([1.0, -1.0, 0.0])),
+        torch.tensor([1.0, -1.0, 0.0]),
+    )
     fresh = make_small_policy()
     fresh.load_state_dict(policy.state_dict())
     torch.testing.assert_close(fresh.normalize_action(a), policy.normalize_action(a))
@@ -134,10 +152,26 @@ def test_normalization_round_trip_and_travels_in_state_dict():
     "mutate,error,pattern",
     [
         (lambda td: td.del_(keys.RGB_KEY), KeyError, r"missing key \('observation', 'rgb'\)"),
-        (lambda td: td.set(keys.RGB_KEY, td[keys.RGB_KEY].float()), TypeError, r"'rgb'\): got dtype torch.float32, expected torch.uint8"),
-        (lambda td: td.set(keys.PROPRIO_KEY, torch.randn(2, 3, 5)), ValueError, r"'proprio'\): got shape \[2, 3, 5\], expected \[2, 3, 9\]"),
-        (lambda td: td.set(keys.POINT_CLOUD_KEY, torch.randn(2, 3, 32, 3)), ValueError, r"'point_cloud'\): got shape \[2, 3, 32, 3\], expected \[2, 3, 64, 3\].*N=64"),
-        (lambda td: td.set(keys.POINT_CLOUD_KEY, torch.randint(0, 5, (2, 3, 64, 3))), TypeError, "expected a floating dtype"),
+        (
+            lambda td: td.set(keys.RGB_KEY, td[keys.RGB_KEY].float()),
+            TypeError,
+            r"'rgb'\): got dtype torch.float32, expected torch.uint8",
+        ),
+        (
+            lambda td: td.set(keys.PROPRIO_KEY, torch.randn(2, 3, 5)),
+            ValueError,
+            r"'proprio'\): got shape \[2, 3, 5\], expected \[2, 3, 9\]",
+        ),
+        (
+            lambda td: td.set(keys.POINT_CLOUD_KEY, torch.randn(2, 3, 32, 3)),
+            ValueError,
+            r"'point_cloud'\): got shape \[2, 3, 32, 3\], expected \[2, 3, 64, 3\].*N=64",
+        ),
+        (
+            lambda td: td.set(keys.POINT_CLOUD_KEY, torch.randint(0, 5, (2, 3, 64, 3))),
+            TypeError,
+            "expected a floating dtype",
+        ),
     ],
 )
 def test_bad_inputs_name_the_key(mutate, error, pattern):
@@ -150,10 +184,15 @@ def test_bad_inputs_name_the_key(mutate, error, pattern):
 
 def test_wrong_history_length_is_named():
     policy = make_small_policy().eval()
-    with pytest.raises(ValueError, match=r"'rgb'\): got shape \[2, 2, 3, 32, 32\], expected \[2, 3, 3, 32, 32\].*To=3"):
+    with pytest.raises(
+        ValueError,
+        match=r"'rgb'\): got shape \[2, 2, 3, 32, 32\], expected \[2, 3, 3, 32, 32\].*To=3",
+    ):
         policy(make_obs((2,), n_obs_steps=2))
     loss = DiffusionLoss(make_small_policy())
-    with pytest.raises(ValueError, match=r"key 'action': got shape \[2, 4, 9\], expected \[2, 8, 9\]"):
+    with pytest.raises(
+        ValueError, match=r"key 'action': got shape \[2, 4, 9\], expected \[2, 8, 9\]"
+    ):
         loss(make_obs((2,), horizon=4))
 
 
@@ -166,8 +205,16 @@ def test_bad_construction():
         make_small_policy(horizon=6, n_action_steps=2)
     with pytest.raises(ValueError, match="n_obs_steps - 1 \\+ n_action_steps <= horizon"):
         make_small_policy(n_action_steps=7)
-    assert set(PAPER_DEFAULTS) >= {"image_size", "num_points", "n_obs_steps", "horizon", "n_action_steps",
-                                   "down_dims", "dropout_p", "num_inference_steps"}
+    assert set(PAPER_DEFAULTS) >= {
+        "image_size",
+        "num_points",
+        "n_obs_steps",
+        "horizon",
+        "n_action_steps",
+        "down_dims",
+        "dropout_p",
+        "num_inference_steps",
+    }
 
 
 def _encoder_grad_norms(policy, masked):

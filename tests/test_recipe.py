@@ -16,9 +16,13 @@ RECIPE = ROOT / "recipes" / "offline_dipole.py"
 def _run(*args, cwd=None, check=True, module=None):
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, *(["-m", module] if module else []), *map(str, args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd or ROOT, timeout=900)
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, env=env, cwd=cwd or ROOT, timeout=900
+    )
     if check and proc.returncode != 0:
-        raise AssertionError(f"{cmd} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}")
+        raise AssertionError(
+            f"{cmd} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+        )
     return proc
 
 
@@ -42,13 +46,18 @@ def uninterrupted(data_dir, tmp_path_factory):
 
 def test_training_writes_checkpoints_and_logs(uninterrupted):
     assert (uninterrupted / "checkpoint.pt").exists()
-    assert sorted(p.name for p in (uninterrupted / "checkpoints").glob("*.pt")) == ["step_00000005.pt", "step_00000010.pt"]
+    assert sorted(p.name for p in (uninterrupted / "checkpoints").glob("*.pt")) == [
+        "step_00000005.pt",
+        "step_00000010.pt",
+    ]
     losses = _losses(uninterrupted)
     assert sorted(losses) == list(range(1, 11))
     assert all(0 < v < 10 for v in losses.values())
     scalars = {p.stem for p in (uninterrupted / "logs" / "train" / "scalars").glob("*.csv")}
     assert {"loss", "lr", "time_data_s", "time_step_s"} <= scalars
-    grads = {p.stem for p in (uninterrupted / "logs" / "train" / "scalars" / "grad_norm").glob("*.csv")}
+    grads = {
+        p.stem for p in (uninterrupted / "logs" / "train" / "scalars" / "grad_norm").glob("*.csv")
+    }
     assert grads == {"rgb_encoder", "point_encoder", "proprio_encoder", "fusion", "unet"}
     summary = json.loads((uninterrupted / "train_summary.json").read_text())
     assert summary["steps"] == 10
@@ -57,7 +66,9 @@ def test_training_writes_checkpoints_and_logs(uninterrupted):
 def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, tmp_path):
     # generate (fixture) -> train -> checkpoint -> interruption -> resume -> evaluate
     out = tmp_path / "resumed"
-    stopped = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--stop-at-step", "5")
+    stopped = _run(
+        RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--stop-at-step", "5"
+    )
     assert '"stopped_at_step": 5' in stopped.stdout
     assert not (out / "checkpoint.pt").exists() and not (out / "results.json").exists()
     resumed = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--resume")
@@ -68,7 +79,9 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     assert report["config"]["preset"] == "smoke" and report["train"]["steps"] == 10
     cells = {(r["policy"], r["split"], r["masked_modality"]) for r in report["results"]}
     for split in ("iid", "ood"):
-        assert {("dipole", split, m) for m in ("none", "rgb", "point_cloud")} | {("blind", split, "none")} <= cells
+        assert {("dipole", split, m) for m in ("none", "rgb", "point_cloud")} | {
+            ("blind", split, "none")
+        } <= cells
     for r in report["results"]:
         assert r["trials"] == 2 and 0 <= r["successes"] <= 2
         assert r["success_rate"] == r["successes"] / r["trials"]
@@ -79,8 +92,20 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     assert len(list((out / "videos").glob("*.mp4"))) == 2
 
     # the separate command evaluates the saved checkpoint on another split
-    ev = _run(ROOT / "recipes" / "evaluate_checkpoint.py", out / "checkpoint.pt", "--split", "ood", "--trials", "2",
-              "--envs", "2", "--blind-data", data_dir / "close_box-L0-32px-64pts-seed42", "--out", tmp_path / "ev")
+    ev = _run(
+        ROOT / "recipes" / "evaluate_checkpoint.py",
+        out / "checkpoint.pt",
+        "--split",
+        "ood",
+        "--trials",
+        "2",
+        "--envs",
+        "2",
+        "--blind-data",
+        data_dir / "close_box-L0-32px-64pts-seed42",
+        "--out",
+        tmp_path / "ev",
+    )
     results = json.loads((tmp_path / "ev" / "results.json").read_text())["results"]
     assert [(r["policy"], r["split"]) for r in results] == [("dipole", "ood"), ("blind", "ood")]
     assert "| close_box | L0 | ood | dipole | none |" in ev.stdout
@@ -91,7 +116,18 @@ def test_corrupt_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
     (out / "checkpoints").mkdir(parents=True)
     good = (uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes()
     (out / "checkpoints" / "step_00000005.pt").write_bytes(good[: len(good) // 3])
-    proc = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--resume", check=False)
+    proc = _run(
+        RECIPE,
+        "--preset",
+        "smoke",
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+        "--skip-eval",
+        "--resume",
+        check=False,
+    )
     assert proc.returncode != 0
     assert "step_00000005.pt is corrupt or partial" in proc.stderr
 
@@ -99,17 +135,41 @@ def test_corrupt_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
 def test_mismatched_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
     out = tmp_path / "mismatch"
     (out / "checkpoints").mkdir(parents=True)
-    (out / "checkpoints" / "step_00000005.pt").write_bytes((uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes())
-    proc = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval", "--resume",
-                "--model", "pc_dp3", check=False)
+    (out / "checkpoints" / "step_00000005.pt").write_bytes(
+        (uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes()
+    )
+    proc = _run(
+        RECIPE,
+        "--preset",
+        "smoke",
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+        "--skip-eval",
+        "--resume",
+        "--model",
+        "pc_dp3",
+        check=False,
+    )
     assert proc.returncode != 0
     assert "does not match this run: 'policy'" in proc.stderr
 
 
 def test_ddp_two_cpu_ranks_stay_in_sync(uninterrupted, data_dir, tmp_path):
     out = tmp_path / "ddp"
-    _run("--nproc_per_node=2", RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval",
-         module="torch.distributed.run")
+    _run(
+        "--nproc_per_node=2",
+        RECIPE,
+        "--preset",
+        "smoke",
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+        "--skip-eval",
+        module="torch.distributed.run",
+    )
     summary = json.loads((out / "train_summary.json").read_text())
     assert summary["ranks"] == 2 and summary["ranks_in_sync"] is True
     assert len(summary["param_checksums"]) == 2
@@ -120,4 +180,7 @@ def test_ddp_two_cpu_ranks_stay_in_sync(uninterrupted, data_dir, tmp_path):
 
 def test_bad_flags_are_named():
     proc = _run(RECIPE, "--preset", "fast", check=False)
-    assert proc.returncode != 0 and "--preset: got 'fast', expected one of ['paper', 'quick', 'smoke']" in proc.stderr
+    assert (
+        proc.returncode != 0
+        and "--preset: got 'fast', expected one of ['paper', 'quick', 'smoke']" in proc.stderr
+    )

@@ -10,7 +10,7 @@ from dipole_trl.training import ema_decay
 
 def test_ema_decay_formula():
     assert ema_decay(0) == 0.0
-    assert ema_decay(10) == pytest.approx(1 - 11 ** -0.75)
+    assert ema_decay(10) == pytest.approx(1 - 11**-0.75)
     assert ema_decay(10**9) == 0.9999
 
 
@@ -40,7 +40,9 @@ def test_ema_of_a_policy_copies_normalization_and_restores_step():
     restored = EMA(make_small_policy("pc_dp3"))
     restored.load_state_dict(ema.state_dict())
     assert restored.step == 2
-    assert torch.equal(restored.module.unet.final_conv[1].weight, ema.module.unet.final_conv[1].weight)
+    assert torch.equal(
+        restored.module.unet.final_conv[1].weight, ema.module.unet.final_conv[1].weight
+    )
 
 
 def test_optimizer_has_paper_settings():
@@ -62,4 +64,6 @@ def test_cosine_schedule_with_warmup():
     assert lrs[250] == pytest.approx(0.5e-4)
     assert lrs[500] == pytest.approx(1e-4)
     assert lrs[1000] == pytest.approx(1e-4 * 0.5 * (1 + math.cos(math.pi * 0.5)))
-    assert lrs[-1] < 1e-9 + 1e-4 * (1 - math.cos(math.pi / 1000)) and max(lrs) == pytest.approx(1e-4)
+    assert lrs[-1] < 1e-9 + 1e-4 * (1 - math.cos(math.pi / 1000)) and max(lrs) == pytest.approx(
+        1e-4
+    )

@@ -6,8 +6,14 @@ from dipole_trl.modules import ConditionalUnet1D
 
 @pytest.mark.parametrize("global_cond_dim", [0, 192, 960])
 def test_parameter_count_pins_the_architecture(global_cond_dim):
-    unet = ConditionalUnet1D(9, global_cond_dim, diffusion_step_embed_dim=128, down_dims=(256, 512, 1024),
-                             kernel_size=5, n_groups=8)
+    unet = ConditionalUnet1D(
+        9,
+        global_cond_dim,
+        diffusion_step_embed_dim=128,
+        down_dims=(256, 512, 1024),
+        kernel_size=5,
+        n_groups=8,
+    )
     assert sum(p.numel() for p in unet.parameters()) == 62_993_545 + 14_336 * global_cond_dim
 
 
@@ -47,7 +53,10 @@ def test_condition_cache_gives_the_same_prediction():
         block = unet.down_modules[0][0]
         direct = block.cond_encoder(reference_film)  # Mish -> Linear on [e_t, g], the reference way
         step = torch.nn.functional.mish(unet.diffusion_step_encoder(torch.tensor([t] * 3)))
-        torch.testing.assert_close(torch.nn.functional.linear(step, block.cond_encoder[1].weight[:, :128]) + cache[0], direct)
+        torch.testing.assert_close(
+            torch.nn.functional.linear(step, block.cond_encoder[1].weight[:, :128]) + cache[0],
+            direct,
+        )
         torch.testing.assert_close(unet(x, t, cond_cache=cache), unet(x, t, g))
     with pytest.raises(ValueError, match="pass global_cond or cond_cache"):
         unet(x, 0)

@@ -65,7 +65,9 @@ def build_policy(spec: Mapping[str, Any]) -> DiffusionPolicy:
         k: tuple(v) if isinstance(v, list) and k == "down_dims" else _as_key(v)
         for k, v in spec["overrides"].items()
     }
-    return make_policy(spec["name"], action_dim=spec["action_dim"], proprio_dim=spec["proprio_dim"], **overrides)
+    return make_policy(
+        spec["name"], action_dim=spec["action_dim"], proprio_dim=spec["proprio_dim"], **overrides
+    )
 
 
 def _as_key(value: Any) -> Any:
@@ -155,7 +157,9 @@ def load_checkpoint(
             "delete it or point --checkpoint at another file"
         ) from err
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not a dipole_trl checkpoint (format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})")
+        raise CheckpointError(
+            f"{path} is not a dipole_trl checkpoint (format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})"
+        )
     if state.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(
             f"checkpoint {path} has version {state.get('version')}, this dipole_trl reads version {CHECKPOINT_VERSION}"
@@ -177,12 +181,16 @@ def _plain(x):
     return x
 
 
-def load_policy(path: str | os.PathLike, *, ema: bool = True, map_location: str = "cpu") -> DiffusionPolicy:
+def load_policy(
+    path: str | os.PathLike, *, ema: bool = True, map_location: str = "cpu"
+) -> DiffusionPolicy:
     """Rebuilds the policy of a checkpoint, with its EMA weights by default, in eval mode."""
     state = load_checkpoint(path, map_location=map_location)
     policy = build_policy(state["policy"])
     if ema and state.get("ema") is not None:
-        weights = {k[len("module.") :]: v for k, v in state["ema"].items() if k.startswith("module.")}
+        weights = {
+            k[len("module.") :]: v for k, v in state["ema"].items() if k.startswith("module.")
+        }
     else:
         weights = state["model"]
     policy.load_state_dict(weights)

@@ -121,12 +121,16 @@ def validate_entry(
     """
     value = tensordict.get(key, default=None)
     if value is None:
-        present = ", ".join(sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True)))
+        present = ", ".join(
+            sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True))
+        )
         raise KeyError(f"missing key {_fmt(key)}; the input holds: {present}")
     batch_shape = tensordict.batch_size if batch_shape is None else torch.Size(batch_shape)
     expected = (
         "["
-        + ", ".join([*(str(d) for d in batch_shape), *("*" if d is None else str(d) for d in trailing)])
+        + ", ".join(
+            [*(str(d) for d in batch_shape), *("*" if d is None else str(d) for d in trailing)]
+        )
         + "]"
     )
     shape = value.shape

@@ -94,7 +94,9 @@ class DiffusionLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         policy = self.policy
         batch = tensordict.batch_size
-        validate_entry(tensordict, self.tensor_keys.action, trailing=(policy.horizon, policy.action_dim))
+        validate_entry(
+            tensordict, self.tensor_keys.action, trailing=(policy.horizon, policy.action_dim)
+        )
         cond = policy.encode(tensordict).reshape(-1, policy.global_cond_dim)
         target = policy.normalize_action(tensordict.get(self.tensor_keys.action).to(cond.dtype))
         target = target.reshape(-1, policy.horizon, policy.action_dim)
@@ -107,7 +109,10 @@ class DiffusionLoss(LossModule):
         mask = None
         if self.mask_padding and tensordict.get(self.tensor_keys.action_is_pad, None) is not None:
             validate_entry(
-                tensordict, self.tensor_keys.action_is_pad, dtype=torch.bool, trailing=(policy.horizon,)
+                tensordict,
+                self.tensor_keys.action_is_pad,
+                dtype=torch.bool,
+                trailing=(policy.horizon,),
             )
             valid = ~tensordict.get(self.tensor_keys.action_is_pad)
             mask = valid.unsqueeze(-1).expand_as(error)

@@ -204,10 +204,14 @@ class DiffusionPolicy(TensorDictModuleBase):
             entry = _lookup(stats, key)
             if entry is None:
                 if required:
-                    raise KeyError(f"set_normalization: missing statistics for key {key!r}; got {list(stats)}")
+                    raise KeyError(
+                        f"set_normalization: missing statistics for key {key!r}; got {list(stats)}"
+                    )
                 continue
             if "min" not in entry or "max" not in entry:
-                raise KeyError(f"set_normalization: key {key!r} needs 'min' and 'max', got {list(entry)}")
+                raise KeyError(
+                    f"set_normalization: key {key!r} needs 'min' and 'max', got {list(entry)}"
+                )
             normalizer.set_stats(entry["min"], entry["max"])
 
     def normalize_action(self, action: torch.Tensor) -> torch.Tensor:
@@ -229,19 +233,30 @@ class DiffusionPolicy(TensorDictModuleBase):
         if self.obs_encoder.uses_rgb:
             channels = self.obs_encoder.rgb_encoder.in_channels
             validate_entry(
-                tensordict, self.rgb_key, dtype=torch.uint8, trailing=(to, channels, s, s),
+                tensordict,
+                self.rgb_key,
+                dtype=torch.uint8,
+                trailing=(to, channels, s, s),
                 layout=f"[*B, To={to}, {channels}, H={s}, W={s}]",
             )
         if self.obs_encoder.uses_points:
             validate_entry(
-                tensordict, self.point_cloud_key, trailing=(to, n, 3), layout=f"[*B, To={to}, N={n}, 3]"
+                tensordict,
+                self.point_cloud_key,
+                trailing=(to, n, 3),
+                layout=f"[*B, To={to}, N={n}, 3]",
             )
             if self.uses_point_color:
                 validate_entry(
-                    tensordict, self.point_color_key, trailing=(to, n, 3), layout=f"[*B, To={to}, N={n}, 3]"
+                    tensordict,
+                    self.point_color_key,
+                    trailing=(to, n, 3),
+                    layout=f"[*B, To={to}, N={n}, 3]",
                 )
         validate_entry(
-            tensordict, self.proprio_key, trailing=(to, self.proprio_dim),
+            tensordict,
+            self.proprio_key,
+            trailing=(to, self.proprio_dim),
             layout=f"[*B, To={to}, Dp={self.proprio_dim}]",
         )
 
@@ -257,11 +272,15 @@ class DiffusionPolicy(TensorDictModuleBase):
             # uint8 [0, 255] -> [-1, 1], Diffusion Policy's image normalization.
             rgb = tensordict.get(self.rgb_key).to(torch.float32) * (2.0 / 255.0) - 1.0
         if self.obs_encoder.uses_points:
-            points = self.point_normalizer.normalize(tensordict.get(self.point_cloud_key).to(torch.float32))
+            points = self.point_normalizer.normalize(
+                tensordict.get(self.point_cloud_key).to(torch.float32)
+            )
             if self.uses_point_color:
                 color = tensordict.get(self.point_color_key).to(torch.float32) * 2.0 - 1.0
                 points = torch.cat([points, color], dim=-1)
-        proprio = self.proprio_normalizer.normalize(tensordict.get(self.proprio_key).to(torch.float32))
+        proprio = self.proprio_normalizer.normalize(
+            tensordict.get(self.proprio_key).to(torch.float32)
+        )
         return self.obs_encoder(proprio, rgb=rgb, points=points)
 
     def predict_noise(
@@ -295,7 +314,9 @@ class DiffusionPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
         cond = self.encode(tensordict).reshape(-1, self.global_cond_dim)
-        action = self.unnormalize_action(self.sample(cond)).reshape(*batch, self.horizon, self.action_dim)
+        action = self.unnormalize_action(self.sample(cond)).reshape(
+            *batch, self.horizon, self.action_dim
+        )
         start = self.n_obs_steps - 1
         tensordict.set(self.out_keys[0], action)
         tensordict.set(self.out_keys[1], action[..., start : start + self.n_action_steps, :])
@@ -311,7 +332,9 @@ def _lookup(stats: Mapping, key: NestedKey):
     return None
 
 
-def make_policy(name: PolicyName = "dipole", *, action_dim: int, proprio_dim: int, **overrides: Any) -> DiffusionPolicy:
+def make_policy(
+    name: PolicyName = "dipole", *, action_dim: int, proprio_dim: int, **overrides: Any
+) -> DiffusionPolicy:
     """Builds DIPOLE, one of its ablations, or a single-modality baseline.
 
     ========================  =========================================================
@@ -362,7 +385,9 @@ def make_policy(name: PolicyName = "dipole", *, action_dim: int, proprio_dim: in
         raise ValueError(f"unknown policy {name!r}; valid names: {', '.join(POLICY_NAMES)}")
     unknown = sorted(set(overrides) - set(PAPER_DEFAULTS))
     if unknown:
-        raise TypeError(f"make_policy: unknown overrides {unknown}; valid: {sorted(PAPER_DEFAULTS)}")
+        raise TypeError(
+            f"make_policy: unknown overrides {unknown}; valid: {sorted(PAPER_DEFAULTS)}"
+        )
     cfg = {**PAPER_DEFAULTS, **overrides}
     point_dim = cfg["point_feature_dim"] or (64 if name == "pc_dp3" else 128)
 
@@ -428,4 +453,3 @@ def make_policy(name: PolicyName = "dipole", *, action_dim: int, proprio_dim: in
 def count_parameters(module: torch.nn.Module) -> int:
     """Number of parameters of ``module``."""
     return sum(p.numel() for p in module.parameters())
-

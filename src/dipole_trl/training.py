@@ -62,7 +62,9 @@ class EMA(nn.Module):
         ema_params = list(self.module.parameters())
         params = [p.detach() for p in model.parameters()]
         if len(ema_params) != len(params):
-            raise ValueError(f"EMA.update: model has {len(params)} parameters, the EMA copy {len(ema_params)}")
+            raise ValueError(
+                f"EMA.update: model has {len(params)} parameters, the EMA copy {len(ema_params)}"
+            )
         torch._foreach_lerp_(ema_params, params, 1.0 - decay)
         # Buffers are statistics (normalizers, the noise schedule), not learned: copy them.
         for ema_buf, buf in zip(self.module.buffers(), model.buffers()):
@@ -88,7 +90,10 @@ def make_optimizer(
 ) -> torch.optim.AdamW:
     """AdamW over all trainable parameters with the paper's settings."""
     return torch.optim.AdamW(
-        [p for p in model.parameters() if p.requires_grad], lr=lr, betas=betas, weight_decay=weight_decay
+        [p for p in model.parameters() if p.requires_grad],
+        lr=lr,
+        betas=betas,
+        weight_decay=weight_decay,
     )
 
 
@@ -132,5 +137,9 @@ def encoder_grad_norms(policy: nn.Module) -> dict[str, float]:
         if module is None:
             continue
         grads = [p.grad for p in module.parameters() if p.grad is not None]
-        norms[name] = float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads]))) if grads else 0.0
+        norms[name] = (
+            float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
+            if grads
+            else 0.0
+        )
     return norms

@@ -109,15 +109,21 @@ class NoiseScheduler(nn.Module):
         )
 
     # ----------------------------------------------------------------- training
-    def add_noise(self, sample: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
+    def add_noise(
+        self, sample: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor
+    ) -> torch.Tensor:
         """``sqrt(abar_t) * x0 + sqrt(1 - abar_t) * eps``; ``timesteps`` int ``[B]``, sample ``[B, ...]``."""
         abar = self.alphas_cumprod[timesteps].to(sample.dtype)
         abar = abar.reshape(*abar.shape, *([1] * (sample.ndim - abar.ndim)))
         return abar.sqrt() * sample + (1 - abar).sqrt() * noise
 
-    def sample_timesteps(self, batch_size: int, device: torch.device, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample_timesteps(
+        self, batch_size: int, device: torch.device, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Uniform training steps in ``[0, num_train_timesteps)``, int64 ``[batch_size]``."""
-        return torch.randint(0, self.num_train_timesteps, (batch_size,), device=device, generator=generator)
+        return torch.randint(
+            0, self.num_train_timesteps, (batch_size,), device=device, generator=generator
+        )
 
     # ---------------------------------------------------------------- inference
     def timesteps(self, num_inference_steps: int) -> list[int]:
@@ -130,7 +136,9 @@ class NoiseScheduler(nn.Module):
         return [i * ratio for i in reversed(range(num_inference_steps))]
 
     def _abar(self, t: int) -> torch.Tensor:
-        return self.alphas_cumprod[t] if t >= 0 else torch.ones((), device=self.alphas_cumprod.device)
+        return (
+            self.alphas_cumprod[t] if t >= 0 else torch.ones((), device=self.alphas_cumprod.device)
+        )
 
     def _predict_x0(self, eps: torch.Tensor, t: int, sample: torch.Tensor) -> torch.Tensor:
         abar_t = self._abar(t)
@@ -159,10 +167,14 @@ class NoiseScheduler(nn.Module):
         if t == 0:
             return mean
         variance = ((1 - abar_prev) / (1 - abar_t) * beta_t).clamp(min=1e-20)
-        noise = torch.randn(sample.shape, generator=generator, device=sample.device, dtype=sample.dtype)
+        noise = torch.randn(
+            sample.shape, generator=generator, device=sample.device, dtype=sample.dtype
+        )
         return mean + variance**0.5 * noise
 
-    def ddim_step(self, eps: torch.Tensor, t: int, sample: torch.Tensor, prev_t: int) -> torch.Tensor:
+    def ddim_step(
+        self, eps: torch.Tensor, t: int, sample: torch.Tensor, prev_t: int
+    ) -> torch.Tensor:
         """One deterministic DDIM step (``eta = 0``) from ``t`` to ``prev_t`` (``-1``: the end)."""
         abar_prev = self._abar(prev_t)
         x0 = self._predict_x0(eps, t, sample)

@@ -32,6 +32,7 @@ from torch import nn
 
 __all__ = ["ModalityDropout", "SharedLatentCrossAttention", "ConcatFusion"]
 
+
 class ModalityDropout(nn.Module):
     """Independent Bernoulli masks on the RGB and point-cloud features (paper Eq. 2).
 
@@ -92,7 +93,9 @@ class ModalityDropout(nn.Module):
     def extra_repr(self) -> str:
         return f"p={self.p}, granularity={self.granularity!r}, keep_one={self.keep_one}"
 
-    def _draw(self, batch_shape: torch.Size, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    def _draw(
+        self, batch_shape: torch.Size, device: torch.device
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         shape = (2, *batch_shape) if self.granularity == "sample" else (2,)
         keep = torch.rand(shape, device=device, generator=self.generator) >= self.p
         if self.keep_one:

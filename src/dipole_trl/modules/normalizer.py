@@ -54,7 +54,9 @@ class MinMaxNormalizer(nn.Module):
                 f"expected [{self.dim}] each"
             )
         if not (torch.isfinite(low).all() and torch.isfinite(high).all()) or (high < low).any():
-            raise ValueError(f"MinMaxNormalizer: min/max must be finite with max >= min, got {low} / {high}")
+            raise ValueError(
+                f"MinMaxNormalizer: min/max must be finite with max >= min, got {low} / {high}"
+            )
         span = high - low
         flat = span < self.range_eps
         scale = torch.where(flat, torch.ones_like(span), 2.0 / span.clamp_min(self.range_eps))

@@ -41,7 +41,9 @@ class SinusoidalPosEmb(nn.Module):
 class Conv1dBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish, length preserving."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, n_groups: int) -> None:
+    def __init__(
+        self, in_channels: int, out_channels: int, kernel_size: int, n_groups: int
+    ) -> None:
         super().__init__(
             nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, out_channels),
@@ -65,7 +67,9 @@ class ConditionalResidualBlock1D(nn.Module):
         self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
         self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
         self.residual_conv = (
-            nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+            nn.Conv1d(in_channels, out_channels, 1)
+            if in_channels != out_channels
+            else nn.Identity()
         )
         self.out_channels = out_channels
 
