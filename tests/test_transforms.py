@@ -461,9 +461,10 @@ def test_mujoco_rendered_depth_lands_on_the_true_plane_and_box():
     e[:3, :3] = torch.from_numpy(data.cam_xmat[0].reshape(3, 3).copy()).float()
     e[:3, 3] = torch.from_numpy(data.cam_xpos[0].copy()).float()
     box = ((0.0, -0.13, 0.02), (0.2, 0.03, 0.14))
-    scene = lambda p: (
-        (_dist_to_box_surface(p.double(), *box) < 1e-3) | ((p[..., 2] - 0.02).abs() < 1e-3)
-    )  # noqa: E731
+
+    def scene(p):
+        return (_dist_to_box_surface(p.double(), *box) < 1e-3) | ((p[..., 2] - 0.02).abs() < 1e-3)
+
     hit = depth.reshape(-1) < 10.0  # the rest is background, rendered at the far plane
     pts = back_project(depth, k, e).reshape(-1, 3)[hit]
     on_box = _dist_to_box_surface(pts.double(), *box) < 1e-3
@@ -473,3 +474,45 @@ def test_mujoco_rendered_depth_lands_on_the_true_plane_and_box():
         depth, k, e, num_points=512, generator=torch.Generator().manual_seed(0)
     )
     assert scene(pc).all()  # max_depth=10 m drops the far-plane background
+
+
+def test_fused_views_pool_cameras_into_one_cloud():
+    k = _intrinsics().float()
+    eyes = [((0.8, -0.6, 0.7), (0.0, 0.0, 0.2)), ((-0.8, 0.6, 0.7), (0.0, 0.0, 0.2))]
+    es = torch.stack([_look_at(*c).float() for c in eyes])
+    depths = torch.stack([_render(k.double(), e.double(), box=BOX)[0].float() for e in es])
+    rgb = torch.stack([torch.full((3, H, W), 10 * (v + 1), dtype=torch.uint8) for v in range(2)])
+    ws = ((-0.5, -0.5, -0.01), (0.5, 0.5, 0.5))
+    out = depth_to_point_cloud(
+        depths[None],
+        k.expand(1, 2, 3, 3),
+        es[None],
+        num_points=4 * H * W,
+        workspace=ws,
+        rgb=rgb[None],
+        fuse_views=True,
+        return_details=True,
+    )
+    assert out.points.shape == (1, 4 * H * W, 3)
+    per_view = [
+        int(
+            depth_to_point_cloud(
+                depths[v], k, es[v], num_points=H * W, workspace=ws, return_details=True
+            ).num_valid
+        )
+        for v in range(2)
+    ]
+    assert int(out.num_valid[0]) == sum(per_view)  # every valid pixel of both cameras
+    _assert_on_scene(out.points[0])
+    real = out.colors[0, : int(out.num_valid[0]), 0] * 255
+    assert (real.round() == 10).sum() == per_view[0] and (real.round() == 20).sum() == per_view[1]
+    # opposite faces of the box are seen, one by each camera
+    pts = out.points[0, : int(out.num_valid[0])]
+    on_box = _dist_to_box_surface(pts.double(), *BOX) < 1e-3
+    assert (pts[on_box][:, 0] < -0.099).any() and (pts[on_box][:, 0] > 0.099).any()
+    t = DepthToPointCloud(64, workspace=ws, fuse_views=True, seed=0)
+    td = TensorDict(
+        {DEPTH_KEY: depths[None], INTRINSICS_KEY: k.expand(1, 2, 3, 3), EXTRINSICS_KEY: es[None]},
+        [1],
+    )
+    assert t(td)[POINT_CLOUD_KEY].shape == (1, 64, 3)

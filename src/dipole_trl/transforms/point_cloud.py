@@ -170,6 +170,7 @@ def depth_to_point_cloud(
     convention: CameraConvention = "opengl",
     fps_backend: FPSBackend = "auto",
     on_empty: Literal["raise", "zeros"] = "raise",
+    fuse_views: bool = False,
     return_details: bool = False,
 ) -> torch.Tensor | PointCloudSample:
     """Back-projects depth frames, crops them to a workspace and samples ``num_points`` by FPS.
@@ -196,6 +197,10 @@ def depth_to_point_cloud(
             ``"fpsample"`` or ``"torch"``.
         on_empty: a frame without any valid point raises (``"raise"``) or yields zeros
             with ``num_valid == 0`` (``"zeros"``).
+        fuse_views: the last batch dim holds ``V`` cameras of one scene (depth
+            ``[*, V, H, W]``, intrinsics ``[*, V, 3, 3]``, extrinsics ``[*, V, 4, 4]``,
+            rgb ``[*, V, 3, H, W]``): their points are pooled in the world frame before
+            the crop and FPS, giving one cloud ``[*, N, 3]`` per scene.
         return_details: return a :class:`PointCloudSample` (points, colors, num_valid)
             instead of the points alone.
 
@@ -222,16 +227,22 @@ def depth_to_point_cloud(
         raise ValueError(f"num_points: got {num_points}, expected a positive integer")
     if on_empty not in ("raise", "zeros"):
         raise ValueError(f"on_empty: got {on_empty!r}, expected 'raise' or 'zeros'")
-    batch = depth.shape[:-2]
+    if fuse_views and depth.ndim < 3:
+        raise ValueError(
+            f"depth: got shape {list(depth.shape)}, expected [*, V, H, W] with fuse_views=True"
+        )
     h, w = depth.shape[-2:]
-    if rgb is not None and rgb.shape != (*batch, 3, h, w):
-        raise ValueError(f"rgb: got shape {list(rgb.shape)}, expected {[*batch, 3, h, w]}")
+    cam_batch = depth.shape[:-2]
+    batch = cam_batch[:-1] if fuse_views else cam_batch
+    if rgb is not None and rgb.shape != (*cam_batch, 3, h, w):
+        raise ValueError(f"rgb: got shape {list(rgb.shape)}, expected {[*cam_batch, 3, h, w]}")
+    pix = h * w * (cam_batch[-1] if fuse_views else 1)  # candidate points per output cloud
     depth = depth if depth.dtype.is_floating_point else depth.float()
     points = back_project(depth, intrinsics, extrinsics, convention=convention)
     mask = _valid_mask(depth, points, workspace, min_depth, max_depth)
 
-    flat_pts = points.reshape(-1, h * w, 3).float()
-    flat_mask = mask.reshape(-1, h * w)
+    flat_pts = points.reshape(-1, pix, 3).float()
+    flat_mask = mask.reshape(-1, pix)
     frames = flat_pts.shape[0]
     counts = flat_mask.sum(-1)
     index = torch.zeros(frames, num_points, dtype=torch.long, device=depth.device)
@@ -260,9 +271,7 @@ def depth_to_point_cloud(
         n = int(counts[f])
         if n == 0:
             if on_empty == "raise":
-                where = (
-                    f"frame {tuple(torch.unravel_index(torch.tensor(f), batch)) if batch else ()}"
-                )
+                where = f"frame {[int(i) for i in torch.unravel_index(torch.tensor(f), batch)] if batch else []}"
                 raise ValueError(
                     f"depth: {where} has no valid point (finite depth in ({min_depth}, "
                     f"{max_depth}] inside workspace {workspace}); pass on_empty='zeros' "
@@ -285,7 +294,7 @@ def depth_to_point_cloud(
         return out
     colors = None
     if rgb is not None:
-        flat_rgb = rgb.reshape(-1, 3, h * w)
+        flat_rgb = (rgb.movedim(-3, -4) if fuse_views else rgb).reshape(-1, 3, pix)
         colors = torch.gather(flat_rgb, 2, index.unsqueeze(1).expand(-1, 3, -1)).transpose(1, 2)
         colors = colors.float() / 255.0 if not rgb.dtype.is_floating_point else colors.float()
         colors[empty] = 0.0
@@ -313,8 +322,9 @@ class DepthToPointCloud(Transform):
             written to ``color_key`` (the early-fusion ablation).
         color_key: key of the per-point colours (float32 0..1).
         num_valid_key: if given, the number of real (non-repeated) points, int64 ``[*B]``.
-        min_depth, max_depth, convention, fps_backend, on_empty: as in
-            :func:`depth_to_point_cloud`.
+        min_depth, max_depth, convention, fps_backend, on_empty, fuse_views: as in
+            :func:`depth_to_point_cloud` (``fuse_views=True``: one cloud from the ``V``
+            cameras of ``[*B, V, H, W]`` depth, written as ``[*B, N, 3]``).
         seed: seeds the transform's own generator (first FPS point), for determinism;
             ``None`` uses torch's global generator.
 
@@ -347,6 +357,7 @@ class DepthToPointCloud(Transform):
         convention: CameraConvention = "opengl",
         fps_backend: FPSBackend = "auto",
         on_empty: Literal["raise", "zeros"] = "raise",
+        fuse_views: bool = False,
         seed: int | None = None,
     ) -> None:
         in_keys = list(in_keys)
@@ -375,6 +386,7 @@ class DepthToPointCloud(Transform):
         self.convention = convention
         self.fps_backend = fps_backend
         self.on_empty = on_empty
+        self.fuse_views = fuse_views
         self.seed = seed
         self._generator: torch.Generator | None = None
 
@@ -414,6 +426,7 @@ class DepthToPointCloud(Transform):
             convention=self.convention,
             fps_backend=self.fps_backend,
             on_empty=self.on_empty,
+            fuse_views=self.fuse_views,
             return_details=True,
         )
         tensordict.set(self.out_keys[0], result.points)
@@ -436,7 +449,7 @@ class DepthToPointCloud(Transform):
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         depth_spec = observation_spec[self.in_keys[0]]
-        batch = depth_spec.shape[:-2]
+        batch = depth_spec.shape[:-3] if self.fuse_views else depth_spec.shape[:-2]
         device = depth_spec.device
         observation_spec[self.out_keys[0]] = Unbounded(
             shape=(*batch, self.num_points, 3), dtype=torch.float32, device=device
