@@ -119,7 +119,7 @@ def plot_success(results: Sequence[Mapping[str, Any]], path: str | os.PathLike) 
 
     maskings = list(dict.fromkeys(series(r) for r in policy_rows))
     width = 0.8 / max(len(maskings), 1)
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(cells) + 1), 3.6), dpi=120)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(cells) + 1) + 1.4, 3.6), dpi=120)
     for j, masking in enumerate(maskings):
         for g, cell in enumerate(cells):
             match = [r for r in policy_rows if _cell(r) == cell and series(r) == masking]
@@ -154,7 +154,9 @@ def plot_success(results: Sequence[Mapping[str, Any]], path: str | os.PathLike) 
     )
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("success rate")
-    ax.legend(title="masked", fontsize=7, title_fontsize=7, loc="upper right")
+    ax.legend(
+        title="masked", fontsize=7, title_fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0)
+    )
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

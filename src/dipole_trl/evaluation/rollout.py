@@ -140,11 +140,11 @@ def _run(
     bar = tqdm(total=num_trials, desc=desc, unit="ep", disable=not progress, dynamic_ncols=True)
     try:
         for batch in collector:
-            bar.update(counter.update(batch))
-            if counter.success:
-                bar.set_postfix(
-                    success=f"{sum(counter.success.values()) / len(counter.success):.2f}"
-                )
+            new = counter.update(batch)
+            if new:
+                rate = sum(counter.success.values()) / len(counter.success)
+                bar.set_postfix(success=f"{rate:.2f}", refresh=False)
+                bar.update(new)
             if counter.finished and len(counter.videos) >= min(num_videos, num_trials):
                 break
     finally:
