@@ -244,6 +244,8 @@ def evaluate(
     Raises:
         ValueError: a bad ``num_trials`` / ``masked_modality``, or masking asked of a
             policy without ``obs_encoder``.
+        KeyError: the policy reads an observation the env does not yield (the message
+            lists those it has), e.g. ``("observation", "point_color")``.
 
     Examples:
         >>> from dipole_trl import make_policy
