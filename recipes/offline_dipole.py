@@ -147,6 +147,8 @@ class Config:
     """Also evaluate with the RGB feature masked and with the point-cloud feature masked."""
     eval_blind: bool = True
     """Also replay the mean demonstration open loop (the blind baseline)."""
+    eval_untrained: bool = True
+    """Also evaluate the same network with its initial weights: a task it solves measures nothing."""
     num_videos: int = 2
     """Rollout videos written per split."""
     skip_eval: bool = False
@@ -484,6 +486,12 @@ def main(cfg: Config) -> dict | None:
     maskings = ["none"]
     if cfg.eval_masked and eval_policy.obs_encoder.uses_rgb and eval_policy.obs_encoder.uses_points:
         maskings += ["rgb", "point_cloud"]
+    untrained = None
+    if cfg.eval_untrained:
+        with torch.random.fork_rng():
+            torch.manual_seed(cfg.seed)
+            untrained = build_policy(spec).eval()
+        untrained.set_normalization(stats)  # same action range: only the learning is missing
     results = []
     for split in ("iid", "ood"):
         eval_seed = cfg.seed + 1_000 + (0 if split == "iid" else 1)  # never the demos' stream
@@ -512,6 +520,8 @@ def main(cfg: Config) -> dict | None:
             )
         if cfg.eval_blind:
             results.append(blind_replay(buffer, **common))
+        if untrained is not None:
+            results.append({"policy": "untrained", **evaluate(untrained, progress=False, **common)})
     report = {
         "config": dataclasses.asdict(cfg),
         "commit": git_commit(),
