@@ -43,6 +43,28 @@ def test_generator_resumes_without_duplicates(tmp_path):
     assert straight["successes"] == 4
 
 
+def test_generator_interrupted_mid_run_resumes_to_the_same_dataset(tmp_path, monkeypatch):
+    from dipole_trl.data import DemonstrationWriter
+
+    original = DemonstrationWriter.add_episode
+
+    def dying(self, episode, **kwargs):
+        if self.num_episodes == 2:
+            raise KeyboardInterrupt  # the process is stopped while writing episode 2
+        return original(self, episode, **kwargs)
+
+    monkeypatch.setattr(DemonstrationWriter, "add_episode", dying)
+    with pytest.raises(KeyboardInterrupt):
+        generate("stack_cube", "L0", 4, tmp_path / "cut", **SMALL)
+    monkeypatch.setattr(DemonstrationWriter, "add_episode", original)
+    assert load_demonstrations(tmp_path / "cut", horizon=1).num_episodes == 2
+    resumed = generate("stack_cube", "L0", 4, tmp_path / "cut", **SMALL)
+    assert resumed["resumed_at"] == 2 and resumed["episodes"] == 4
+    generate("stack_cube", "L0", 4, tmp_path / "straight", **SMALL)
+    cut, straight = _actions(tmp_path / "cut"), _actions(tmp_path / "straight")
+    assert all(torch.equal(x, y) for x, y in zip(cut, straight, strict=True))
+
+
 def test_generated_episodes_hold_every_observation(tmp_path):
     generate("stack_cube", "L2", 1, tmp_path, **SMALL)
     episode = load_demonstrations(tmp_path, horizon=1).episode(0)

@@ -67,6 +67,13 @@ def expert_policy() -> TensorDictModule:
     return TensorDictModule(torch.nn.Identity(), in_keys=[EXPERT_ACTION_KEY], out_keys=[ACTION_KEY])
 
 
+def _worker_env(threads: int | None, **kwargs):
+    """``make_env`` in a collector worker, with that process's torch threads set first."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    return make_env(**kwargs)
+
+
 def _next_attempt(writer: DemonstrationWriter) -> int:
     episodes = writer.metadata.get("episodes", [])
     if not episodes:
@@ -87,9 +94,13 @@ def generate(
     num_points: int = 4096,
     variant: str | None = None,
     max_attempts: int | None = None,
+    threads: int | None = 1,
     progress: bool = True,
 ) -> dict:
     """Fills ``out`` with ``episodes`` successful expert episodes; returns the summary dict.
+
+    ``threads`` sets the torch threads of each worker process (``None``: leave them); the
+    calling process is left alone (the command sets it with ``--threads``).
 
     Raises:
         ValueError: unknown task, level or split; contradicting settings when resuming.
@@ -133,10 +144,11 @@ def generate(
     workers = max(1, int(workers))
     factories = [
         functools.partial(
-            make_env,
-            task,
-            level,
-            split,
+            _worker_env,
+            threads if workers > 1 else None,
+            task=task,
+            level=level,
+            split=split,
             image_size=image_size,
             num_points=num_points,
             seed=seed,
@@ -215,7 +227,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--image-size", type=int, default=256)
     parser.add_argument("--num-points", type=int, default=4096)
     parser.add_argument("--variant", default=None, help="zero-shot variant (default: none)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads of this process (1: the env's small tensor ops are 10-25x slower "
+        "with 2 threads on a busy 2-core machine)",
+    )
     args = parser.parse_args(argv)
+    torch.set_num_threads(max(1, args.threads))
     logging.basicConfig(level=logging.WARNING)
     os.environ.setdefault("MUJOCO_GL", "egl")
     start = time.time()
@@ -231,6 +251,7 @@ def main(argv: list[str] | None = None) -> None:
             image_size=args.image_size,
             num_points=args.num_points,
             variant=args.variant,
+            threads=max(1, args.threads),
         )
     except ValueError as err:
         parser.error(str(err))
