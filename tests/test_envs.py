@@ -323,3 +323,26 @@ def test_unseen_region_places_the_main_object_outside_the_training_region(task):
         env.reset_state()
         assert env.body_pose_table(body)[0][1] > high_y
     assert _run_expert(env)
+
+
+# ---------------------------------------------------------------------- blind baseline
+@pytest.mark.parametrize("task", ["close_box", "stack_cube"])
+def test_blind_replay_of_the_mean_demonstration_mostly_fails(task):
+    """Placement is wide enough that replaying the mean demonstration open loop fails."""
+    from dipole_trl.envs.benchmark import EVAL_SEED, expert_actions, mean_demonstration, replay
+
+    mean = mean_demonstration(expert_actions(task, "L0", range(12)))
+    blind = replay(task, "L0", "iid", mean, range(EVAL_SEED, EVAL_SEED + 12))
+    assert np.mean(blind) <= 0.25
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ALL_TASKS)
+def test_expert_reaches_95_percent_over_50_episodes(task):
+    """The docs/benchmark.md criterion, per level and split (minutes: marked slow)."""
+    from dipole_trl.envs.benchmark import EVAL_SEED, run_expert
+
+    for level in LEVELS:
+        for split in SPLITS:
+            ok = run_expert(task, level, split, range(EVAL_SEED, EVAL_SEED + 50))
+            assert np.mean(ok) >= 0.95, (task, level, split, np.mean(ok))
