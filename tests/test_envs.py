@@ -239,6 +239,7 @@ def test_gripper_tracks_the_absolute_action():
 # ---------------------------------------------------------------------- specs, batching
 def test_check_env_specs_single_and_serial():
     check_env_specs(make_env("close_box", "L1", image_size=32, num_points=64, seed=0))
+    check_env_specs(make_env("pick_juice", "L2", image_size=32, num_points=64, seed=0, expert=True))
     factory = functools.partial(make_env, "stack_cube", "L2", "ood", image_size=32, num_points=64)
     serial = SerialEnv(2, factory)
     serial.set_seed(0)
