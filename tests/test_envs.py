@@ -150,8 +150,9 @@ def test_ood_episodes_draw_only_held_out_values():
         assert any(abs(env.table_yaw - y) < 1e-9 for y in held_yaws)
         assert env.camera_pose.azimuth in CAMERA_POOLS["azimuth"].values_for("ood")
         assert env.camera_pose.fovy in CAMERA_POOLS["fovy"].values_for("ood")
-        for surface, (_, tint) in env.appearance.surfaces.items():
+        for surface, (_, tint, specular) in env.appearance.surfaces.items():
             assert tint in APPEARANCE_POOLS[f"{surface}_tint"].values_for("ood")
+            assert specular in APPEARANCE_POOLS[f"{surface}_specular"].values_for("ood")
         (x, y, _), yaw = env.body_pose_table("red_cube")
         assert env.PLACEMENT.split_of((x, y, yaw)) == "ood"
     iid = _make_base("stack_cube", "L2", "iid", render=False, seed=3)

@@ -340,9 +340,10 @@ class TabletopEnv(EnvBase):
         self.camera_pose = sample_camera(rng, self.level, self.split)
         m = self.model
         for surface, geoms in _SURFACE_GEOMS.items():
-            tex, tint = self.appearance.surfaces[surface]
+            tex, tint, specular = self.appearance.surfaces[surface]
             mat = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, f"{surface}_mat{tex}")
             m.mat_rgba[mat] = (*tint, 1.0)
+            m.mat_specular[mat] = specular
             for g in geoms:
                 m.geom_matid[self.geom_id(g)] = mat
         jitter_pool = APPEARANCE_POOLS["object_jitter"]

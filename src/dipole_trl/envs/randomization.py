@@ -10,8 +10,8 @@ a chosen cell.
 What each level draws (everything else stays at its L0 default)::
 
     L0  object placement (task-specific cell pools: position and yaw)
-    L1  L0 + wall / floor / table textures and tints, object colour jitter within its
-        class (hue, saturation, value), table yaw
+    L1  L0 + wall / floor / table textures, tints and specular reflectance, object
+        colour jitter within its class (hue, saturation, value), table yaw
     L2  L1 + camera position (azimuth, elevation, distance), look-at offset, field of view
 
 Examples:
@@ -158,6 +158,10 @@ APPEARANCE_POOLS = {
     "wall_tint": Pool("wall_tint", _palette(12, 0.25, 0.85)),
     "floor_tint": Pool("floor_tint", _palette(12, 0.45, 0.5, offset=0.04)),
     "table_tint": Pool("table_tint", _palette(12, 0.35, 0.7, offset=0.02)),
+    # Specular reflectance of each surface's material (the paper's "specular reflectance").
+    "wall_specular": Pool("wall_specular", (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)),
+    "floor_specular": Pool("floor_specular", (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)),
+    "table_specular": Pool("table_specular", (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)),
     # Object colour jitter inside its class: (hue shift, saturation scale, value scale).
     "object_jitter": Pool(
         "object_jitter",
@@ -167,10 +171,10 @@ APPEARANCE_POOLS = {
         held_out_every=3,
     ),
 }
-DEFAULT_SURFACES = {  # L0: (texture index, tint)
-    "wall": (0, (0.82, 0.80, 0.76)),
-    "floor": (1, (0.45, 0.42, 0.40)),
-    "table": (0, (0.62, 0.48, 0.34)),
+DEFAULT_SURFACES = {  # L0: (texture index, tint, specular)
+    "wall": (0, (0.82, 0.80, 0.76), 0.1),
+    "floor": (1, (0.45, 0.42, 0.40), 0.1),
+    "table": (0, (0.62, 0.48, 0.34), 0.1),
 }
 TABLE_YAW_POOL = Pool("table_yaw", tuple(math.radians(d) for d in range(0, 360, 10)))
 
@@ -179,7 +183,7 @@ TABLE_YAW_POOL = Pool("table_yaw", tuple(math.radians(d) for d in range(0, 360, 
 class Appearance:
     """Surface materials and the object colour jitter of one episode."""
 
-    surfaces: dict  # surface name -> (texture index, tint rgb)
+    surfaces: dict  # surface name -> (texture index, tint rgb, specular)
     object_jitter: tuple[float, float, float]
 
 
@@ -188,9 +192,9 @@ def sample_appearance(rng: np.random.Generator, level: str, split: str) -> Appea
     if check_level(level) == "L0":
         return Appearance(dict(DEFAULT_SURFACES), (0.0, 1.0, 1.0))
     surfaces = {
-        s: (
-            APPEARANCE_POOLS[f"{s}_texture"].sample(rng, split),
-            APPEARANCE_POOLS[f"{s}_tint"].sample(rng, split),
+        s: tuple(
+            APPEARANCE_POOLS[f"{s}_{factor}"].sample(rng, split)
+            for factor in ("texture", "tint", "specular")
         )
         for s in ("wall", "floor", "table")
     }
