@@ -184,3 +184,24 @@ def test_bad_flags_are_named():
         proc.returncode != 0
         and "--preset: got 'fast', expected one of ['paper', 'quick', 'smoke']" in proc.stderr
     )
+
+
+def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
+    pytest.importorskip("wandb")  # the optional extra: pip install -e '.[wandb]'
+    out = tmp_path / "wandb"
+    _run(
+        RECIPE,
+        "--preset",
+        "smoke",
+        "--out",
+        out,
+        "--data-dir",
+        data_dir,
+        "--skip-eval",
+        "--logger",
+        "wandb",
+        "--num-epochs",
+        "1",
+    )
+    runs = list((out / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
+    assert len(runs) == 1 and runs[0].stat().st_size > 0
