@@ -26,6 +26,13 @@ def _run(*args, cwd=None, check=True, module=None):
     return proc
 
 
+def _smoke(out, data_dir, *extra, check=True):
+    """The recipe's smoke preset into ``out``, demonstrations from ``data_dir``."""
+    return _run(
+        RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, *extra, check=check
+    )
+
+
 def _losses(run: Path) -> dict[int, float]:
     # a resumed run appends to the same CSV; the last value of a step is the one that counts
     with open(run / "logs" / "train" / "scalars" / "loss.csv") as f:
@@ -40,7 +47,7 @@ def data_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def uninterrupted(data_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "full"
-    _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--skip-eval")
+    _smoke(out, data_dir, "--skip-eval")
     return out
 
 
@@ -66,12 +73,10 @@ def test_training_writes_checkpoints_and_logs(uninterrupted):
 def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, tmp_path):
     # generate (fixture) -> train -> checkpoint -> interruption -> resume -> evaluate
     out = tmp_path / "resumed"
-    stopped = _run(
-        RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--stop-at-step", "5"
-    )
+    stopped = _smoke(out, data_dir, "--stop-at-step", "5")
     assert '"stopped_at_step": 5' in stopped.stdout
     assert not (out / "checkpoint.pt").exists() and not (out / "results.json").exists()
-    resumed = _run(RECIPE, "--preset", "smoke", "--out", out, "--data-dir", data_dir, "--resume")
+    resumed = _smoke(out, data_dir, "--resume")
     assert '"step": 5' in resumed.stdout
     assert _losses(out) == _losses(uninterrupted)  # bit for bit, every step
 
@@ -116,18 +121,7 @@ def test_corrupt_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
     (out / "checkpoints").mkdir(parents=True)
     good = (uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes()
     (out / "checkpoints" / "step_00000005.pt").write_bytes(good[: len(good) // 3])
-    proc = _run(
-        RECIPE,
-        "--preset",
-        "smoke",
-        "--out",
-        out,
-        "--data-dir",
-        data_dir,
-        "--skip-eval",
-        "--resume",
-        check=False,
-    )
+    proc = _smoke(out, data_dir, "--skip-eval", "--resume", check=False)
     assert proc.returncode != 0
     assert "step_00000005.pt is corrupt or partial" in proc.stderr
 
@@ -138,20 +132,7 @@ def test_mismatched_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
     (out / "checkpoints" / "step_00000005.pt").write_bytes(
         (uninterrupted / "checkpoints" / "step_00000005.pt").read_bytes()
     )
-    proc = _run(
-        RECIPE,
-        "--preset",
-        "smoke",
-        "--out",
-        out,
-        "--data-dir",
-        data_dir,
-        "--skip-eval",
-        "--resume",
-        "--model",
-        "pc_dp3",
-        check=False,
-    )
+    proc = _smoke(out, data_dir, "--skip-eval", "--resume", "--model", "pc_dp3", check=False)
     assert proc.returncode != 0
     assert "does not match this run: 'policy'" in proc.stderr
 
@@ -189,19 +170,6 @@ def test_bad_flags_are_named():
 def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
     pytest.importorskip("wandb")  # the optional extra: pip install -e '.[wandb]'
     out = tmp_path / "wandb"
-    _run(
-        RECIPE,
-        "--preset",
-        "smoke",
-        "--out",
-        out,
-        "--data-dir",
-        data_dir,
-        "--skip-eval",
-        "--logger",
-        "wandb",
-        "--num-epochs",
-        "1",
-    )
+    _smoke(out, data_dir, "--skip-eval", "--logger", "wandb", "--num-epochs", "1")
     runs = list((out / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
     assert len(runs) == 1 and runs[0].stat().st_size > 0
