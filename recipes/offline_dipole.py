@@ -57,6 +57,7 @@ from dipole_trl.checkpoint import (
     set_rng_state,
 )
 from dipole_trl.data import DemonstrationBuffer, read_metadata
+from dipole_trl.data.metadata import METADATA_FILE
 from dipole_trl.keys import ACTION_KEY, PROPRIO_KEY
 from dipole_trl.training import encoder_grad_norms
 
@@ -293,6 +294,7 @@ def main(cfg: Config) -> dict | None:
     if cfg.batch_size % world:
         raise ValueError(f"--batch-size {cfg.batch_size} must be divisible by the {world} ranks")
     is_main = rank == 0
+    commit = git_commit()
     out = Path(cfg.out)
     if is_main:
         out.mkdir(parents=True, exist_ok=True)
@@ -306,7 +308,7 @@ def main(cfg: Config) -> dict | None:
     # Generated once by the scripted expert (rank 0); reused by every later run.
     data = dataset_dir(cfg)
     if is_main:
-        have = read_metadata(data)["num_episodes"] if (data / "metadata.json").exists() else 0
+        have = read_metadata(data)["num_episodes"] if (data / METADATA_FILE).exists() else 0
         if have < cfg.num_demos:
             from dipole_trl.envs.generate import generate
 
@@ -423,7 +425,7 @@ def main(cfg: Config) -> dict | None:
                     "step": step,
                     "rng": rng,
                     "config": dataclasses.asdict(cfg),
-                    "extra": {"commit": git_commit(), "dataset": str(data)},
+                    "extra": {"commit": commit, "dataset": str(data)},
                 },
             )
 
@@ -524,7 +526,7 @@ def main(cfg: Config) -> dict | None:
             results.append({"policy": "untrained", **evaluate(untrained, progress=False, **common)})
     report = {
         "config": dataclasses.asdict(cfg),
-        "commit": git_commit(),
+        "commit": commit,
         "train": summary,
         "results": results,
     }

@@ -61,20 +61,11 @@ def policy_spec(name: str, *, action_dim: int, proprio_dim: int, **overrides: An
 
 def build_policy(spec: Mapping[str, Any]) -> DiffusionPolicy:
     """``make_policy`` from a :func:`policy_spec` dict."""
-    overrides = {
-        k: tuple(v) if isinstance(v, list) and k == "down_dims" else _as_key(v)
-        for k, v in spec["overrides"].items()
-    }
+    # tuples (down_dims, nested keys) come back from plain containers as lists
+    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in spec["overrides"].items()}
     return make_policy(
         spec["name"], action_dim=spec["action_dim"], proprio_dim=spec["proprio_dim"], **overrides
     )
-
-
-def _as_key(value: Any) -> Any:
-    # Keys are tuples in memory and lists after a round trip through plain containers.
-    if isinstance(value, list) and all(isinstance(v, str) for v in value):
-        return tuple(value)
-    return value
 
 
 def get_rng_state() -> dict:

@@ -87,10 +87,6 @@ ACTION_PRED_KEY = "action_pred"
 ACTION_CHUNK_KEY = "action_chunk"
 
 
-def _fmt(key: NestedKey) -> str:
-    return repr(key)
-
-
 def validate_entry(
     tensordict: TensorDictBase,
     key: NestedKey,
@@ -124,7 +120,7 @@ def validate_entry(
         present = ", ".join(
             sorted(str(k) for k in tensordict.keys(include_nested=True, leaves_only=True))
         )
-        raise KeyError(f"missing key {_fmt(key)}; the input holds: {present}")
+        raise KeyError(f"missing key {key!r}; the input holds: {present}")
     batch_shape = tensordict.batch_size if batch_shape is None else torch.Size(batch_shape)
     expected = (
         "["
@@ -139,18 +135,18 @@ def validate_entry(
         ok = all(e is None or s == e for s, e in zip(shape[len(batch_shape) :], trailing))
     if not ok:
         raise ValueError(
-            f"key {_fmt(key)}: got shape {list(shape)}, expected {expected} "
+            f"key {key!r}: got shape {list(shape)}, expected {expected} "
             f"(batch {list(batch_shape)} then {len(trailing)} data dimensions"
             + (f", layout {layout})" if layout else ")")
         )
     if dtype is None:
         if not value.dtype.is_floating_point:
-            raise TypeError(f"key {_fmt(key)}: got dtype {value.dtype}, expected a floating dtype")
+            raise TypeError(f"key {key!r}: got dtype {value.dtype}, expected a floating dtype")
     else:
         accepted = (dtype,) if isinstance(dtype, torch.dtype) else tuple(dtype)
         if value.dtype not in accepted:
             raise TypeError(
-                f"key {_fmt(key)}: got dtype {value.dtype}, expected "
+                f"key {key!r}: got dtype {value.dtype}, expected "
                 + " or ".join(str(d) for d in accepted)
             )
     return shape

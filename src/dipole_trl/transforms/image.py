@@ -70,7 +70,31 @@ def _respec(spec, shape: torch.Size):
     return type(spec)(shape=shape, dtype=spec.dtype, device=spec.device)
 
 
-class ImageResize(Transform):
+class _ImageTransform(Transform):
+    """Shared plumbing of the image transforms: the same step on reset, plain calls and
+    replay-buffer samples, and the spec of an image resized to ``(height, width)``."""
+
+    height: int
+    width: int
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
+            spec = observation_spec[in_key]
+            observation_spec[out_key] = _respec(
+                spec, torch.Size((*spec.shape[:-2], self.height, self.width))
+            )
+        return observation_spec
+
+
+class ImageResize(_ImageTransform):
     """Resizes images to the policy's resolution, keeping their dtype (uint8 stays uint8).
 
     Args:
@@ -162,22 +186,6 @@ class ImageResize(Transform):
             )
         return next_tensordict
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return self._call(tensordict)
-
-    def _reset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
-        return self._call(tensordict_reset)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
-            spec = observation_spec[in_key]
-            observation_spec[out_key] = _respec(
-                spec, torch.Size((*spec.shape[:-2], self.height, self.width))
-            )
-        return observation_spec
-
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(height={self.height}, width={self.width}, "
@@ -185,7 +193,7 @@ class ImageResize(Transform):
         )
 
 
-class RandomCrop(Transform):
+class RandomCrop(_ImageTransform):
     """Diffusion Policy's crop: random in training, centred in eval (``.eval()``).
 
     Every image of the batch, history steps included, gets its own offset (as in
@@ -275,22 +283,6 @@ class RandomCrop(Transform):
             if value is not None:
                 next_tensordict.set(out_key, self._apply_transform(value))
         return next_tensordict
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return self._call(tensordict)
-
-    def _reset(
-        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
-    ) -> TensorDictBase:
-        return self._call(tensordict_reset)
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
-            spec = observation_spec[in_key]
-            observation_spec[out_key] = _respec(
-                spec, torch.Size((*spec.shape[:-2], self.height, self.width))
-            )
-        return observation_spec
 
     def __repr__(self) -> str:
         return (
