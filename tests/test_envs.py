@@ -237,6 +237,39 @@ def test_gripper_tracks_the_absolute_action():
     assert np.allclose(proprio[7:], 0.02, atol=2e-3)
 
 
+def test_a_far_action_is_approached_at_the_arm_speed_limit():
+    env = _make_base("stack_cube", render=False, seed=0)
+    env.reset_state()
+    start = env.data.mocap_pos[env._mocap].copy()
+    target = start + np.array([0.3, -0.3, -0.2])
+    yaw = 2.0
+    action = np.concatenate([target, [math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)], [0.02, 0.02]])
+    env.step_state(action)
+    moved = env.data.mocap_pos[env._mocap] - start
+    assert np.linalg.norm(moved) == pytest.approx(env.MAX_TRANSLATION, rel=1e-9)
+    assert np.allclose(moved / np.linalg.norm(moved), (target - start) / np.linalg.norm(target - start))
+    quat = env.data.mocap_quat[env._mocap]
+    assert quat[3] > 0 and 2 * math.acos(quat[0]) == pytest.approx(env.MAX_ROTATION, rel=1e-6)
+    steps = math.ceil(np.linalg.norm(target - start) / env.MAX_TRANSLATION)
+    for _ in range(steps - 1):
+        env.step_state(action)
+    assert np.allclose(env.data.mocap_pos[env._mocap], target, atol=1e-9)
+    assert np.allclose(env.data.mocap_quat[env._mocap], action[3:7], atol=1e-9)
+
+
+@pytest.mark.parametrize("task, level", [("close_box", "L0"), ("pick_soup", "L2"), ("stack_cube", "L1")])
+def test_the_speed_limit_leaves_the_experts_untouched(task, level):
+    """Every expert moves slower than the arm's limit, so its actions are executed as given."""
+    env = _make_base(task, level, render=False, expert=True, seed=3)
+    env.reset_state()
+    for _ in range(env.MAX_STEPS):
+        action = env.expert_action().astype(np.float64)
+        env.step_state(action)
+        assert np.allclose(env.data.mocap_pos[env._mocap], action[:3], atol=1e-6)
+        q = action[3:7] / np.linalg.norm(action[3:7])
+        assert abs(abs(np.dot(env.data.mocap_quat[env._mocap], q)) - 1) < 1e-9
+
+
 # ---------------------------------------------------------------------- specs, batching
 def test_check_env_specs_single_and_serial():
     check_env_specs(make_env("close_box", "L1", image_size=32, num_points=64, seed=0))
@@ -336,6 +369,40 @@ def test_blind_replay_of_the_mean_demonstration_mostly_fails(task):
     mean = mean_demonstration(expert_actions(task, "L0", range(12)))
     blind = replay(task, "L0", "iid", mean, range(EVAL_SEED, EVAL_SEED + 12))
     assert np.mean(blind) <= 0.25
+
+
+def _thrash_success(env, low, high, hold: int, episodes: int) -> float:
+    """Actions at random corners of ``[low, high]``, each held ``hold`` steps."""
+    rng = np.random.default_rng(0)
+    wins = 0
+    for _ in range(episodes):
+        env.reset_state()
+        for t in range(env.MAX_STEPS):
+            if t % hold == 0:
+                action = np.where(rng.random(9) < 0.5, low, high)
+            success, truncated = env.step_state(action)
+            if success or truncated:
+                break
+        wins += success
+    return wins / episodes
+
+
+def test_thrashing_through_the_action_range_does_not_close_the_lid():
+    """What an untrained network emits (chunks at the corners of the demonstrations' action
+    range) closes the lid only when the arm may jump: with the speed limit it must aim."""
+    env = _make_base("close_box", render=False, expert=True, seed=0)
+    actions = []
+    for _ in range(8):
+        env.reset_state()
+        for _ in range(env.MAX_STEPS):
+            actions.append(env.expert_action())
+            if any(env.step_state(actions[-1])):
+                break
+    low, high = np.min(actions, axis=0), np.max(actions, axis=0)
+    for hold in (1, 8):  # every step, or once per executed chunk
+        assert _thrash_success(env, low, high, hold, episodes=15) <= 0.2, hold
+    env.MAX_TRANSLATION = env.MAX_ROTATION = 10.0  # no limit: the same thrashing succeeds
+    assert _thrash_success(env, low, high, hold=1, episodes=15) >= 0.7
 
 
 @pytest.mark.slow

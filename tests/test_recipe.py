@@ -76,7 +76,7 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     stopped = _smoke(out, data_dir, "--stop-at-step", "5")
     assert '"stopped_at_step": 5' in stopped.stdout
     assert not (out / "checkpoint.pt").exists() and not (out / "results.json").exists()
-    resumed = _smoke(out, data_dir, "--resume")
+    resumed = _smoke(out, data_dir, "--resume", "--eval-raw")
     assert '"step": 5' in resumed.stdout
     assert _losses(out) == _losses(uninterrupted)  # bit for bit, every step
 
@@ -85,7 +85,9 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     cells = {(r["policy"], r["split"], r["masked_modality"]) for r in report["results"]}
     for split in ("iid", "ood"):
         assert {("dipole", split, m) for m in ("none", "rgb", "point_cloud")} | {
-            ("blind", split, "none")
+            ("blind", split, "none"),
+            ("untrained", split, "none"),
+            ("dipole_raw", split, "none"),
         } <= cells
     for r in report["results"]:
         assert r["trials"] == 2 and 0 <= r["successes"] <= 2
@@ -107,7 +109,7 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
         "--envs",
         "2",
         "--blind-data",
-        data_dir / "close_box-L0-32px-64pts-seed42",
+        data_dir / "close_box-L0-32px-64pts-seed42-v1",
         "--out",
         tmp_path / "ev",
     )

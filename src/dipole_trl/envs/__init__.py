@@ -3,14 +3,14 @@
 * :func:`make_env` -- a task as a TorchRL env with RGB-D, camera parameters, proprio and
   the point cloud (``DepthToPointCloud``); ``success`` in the done spec.
 * :data:`TASKS` -- task name -> env class; :data:`LEVELS`, :data:`SPLITS`, :data:`VARIANTS`.
-* Gymnasium ids ``dipole_trl/<Task>-<Level>-<Split>-v0`` (see :mod:`dipole_trl.envs.gym`).
+* Gymnasium ids ``dipole_trl/<Task>-<Level>-<Split>-v1`` (see :mod:`dipole_trl.envs.gym`).
 
 Commands: ``python -m dipole_trl.envs.generate`` (demonstrations),
 ``python -m dipole_trl.envs.benchmark`` (expert and blind-replay table),
 ``python -m dipole_trl.envs.picture`` (the image grid of docs/benchmark.md).
 """
 
-from dipole_trl.envs.base import EXPERT_ACTION_KEY, VARIANTS, TabletopEnv
+from dipole_trl.envs.base import BENCHMARK_VERSION, EXPERT_ACTION_KEY, VARIANTS, TabletopEnv
 from dipole_trl.envs.gym import GYM_IDS, TabletopGymEnv, gym_id, register_envs
 from dipole_trl.envs.make import TASKS, make_base_env, make_env, task_class
 from dipole_trl.envs.randomization import LEVELS, SPLITS
@@ -18,6 +18,7 @@ from dipole_trl.envs.randomization import LEVELS, SPLITS
 register_envs()
 
 __all__ = [
+    "BENCHMARK_VERSION",
     "EXPERT_ACTION_KEY",
     "GYM_IDS",
     "LEVELS",

@@ -53,9 +53,22 @@ from dipole_trl.envs.randomization import (
 from dipole_trl.envs.scene import FINGER_MAX, TABLE_HALF, TABLE_HEIGHT, SceneBuilder, yaw_quat
 from dipole_trl.keys import DEPTH_KEY, EXTRINSICS_KEY, INTRINSICS_KEY, PROPRIO_KEY, RGB_KEY
 
-__all__ = ["TabletopEnv", "EXPERT_ACTION_KEY", "EPISODE_KEY", "VARIANTS", "episode_seed_of"]
+__all__ = [
+    "BENCHMARK_VERSION",
+    "TabletopEnv",
+    "EXPERT_ACTION_KEY",
+    "EPISODE_KEY",
+    "VARIANTS",
+    "episode_seed_of",
+]
 
 logger = logging.getLogger(__name__)
+
+# Raised whenever scenes, dynamics or experts change what an episode is; Gymnasium ids
+# (``-v1``) and demonstration datasets carry it, so that stale data is never reused.
+# 1: the arm's speed limit (MAX_TRANSLATION, MAX_ROTATION), the point cloud cropped
+# above the table top, the close_box expert keeping the hand's yaw.
+BENCHMARK_VERSION = 1
 
 EXPERT_ACTION_KEY = "expert_action"
 EPISODE_KEY = "episode_index"
@@ -103,6 +116,10 @@ class TabletopEnv(EnvBase):
     MAX_STEPS: int = 100
     SUBSTEPS: int = 25
     CONTROL_DT: float = 0.05
+    # The arm's speed limits per control step (0.8 m/s and 5 rad/s at 20 Hz); every
+    # expert moves slower (at most 0.03 m and 0.2 rad a step).
+    MAX_TRANSLATION: float = 0.04
+    MAX_ROTATION: float = 0.25
     # Gripper start, world frame, metres above the table centre. The robot is not on the
     # table, so it does not turn with the table's yaw; it waits behind and above the
     # workspace, out of the way of the camera.
@@ -112,9 +129,11 @@ class TabletopEnv(EnvBase):
     UNSEEN: tuple[tuple[float, ...], tuple[float, ...]] | None = None
     # Zero-shot receptacle swaps this task accepts (pick-and-place tasks set them).
     RECEPTACLE_VARIANTS: tuple[str, ...] = ()
-    # World-frame crop of the point cloud: the table top and the air above it.
+    # World-frame crop of the point cloud: the air above the table top, 5 mm up, as DP3
+    # crops its clouds. With the table in, ~90 % of the points lay on the bare table
+    # top and ~50 of 512 on the objects and the hand.
     WORKSPACE: tuple[tuple[float, float, float], tuple[float, float, float]] = (
-        (-TABLE_HALF, -TABLE_HALF, TABLE_HEIGHT - 0.01),
+        (-TABLE_HALF, -TABLE_HALF, TABLE_HEIGHT + 0.005),
         (TABLE_HALF, TABLE_HALF, TABLE_HEIGHT + 0.45),
     )
 
@@ -411,7 +430,7 @@ class TabletopEnv(EnvBase):
             self._expert = WaypointExpert(
                 self._expert_plan(),
                 self.data.mocap_pos[self._mocap].copy(),
-                self.table_yaw,
+                0.0,  # the hand's home yaw (world frame): the expert turns from there
                 FINGER_MAX,
             )
 
@@ -428,7 +447,8 @@ class TabletopEnv(EnvBase):
         quat = a[3:7]
         norm = np.linalg.norm(quat)
         quat = quat / norm if norm > 1e-6 else np.array([1.0, 0, 0, 0])
-        self.data.mocap_pos[self._mocap] = a[:3]
+        pos, quat = self._rate_limited(a[:3], quat)
+        self.data.mocap_pos[self._mocap] = pos
         self.data.mocap_quat[self._mocap] = quat
         self.data.ctrl[:2] = a[7:9]
         mujoco.mj_step(self.model, self.data, nstep=self.SUBSTEPS)
@@ -436,6 +456,32 @@ class TabletopEnv(EnvBase):
         self._cycle_light()
         mujoco.mj_forward(self.model, self.data)
         return bool(self._is_success()), self._steps >= self.MAX_STEPS
+
+    def _rate_limited(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Moves the commanded hand pose towards ``(pos, quat)`` at the arm's bounded speed.
+
+        A real arm cannot jump: the target advances at most ``MAX_TRANSLATION`` metres and
+        ``MAX_ROTATION`` radians per control step (slerp), so an action far away is
+        approached over several steps instead of swept through in one.
+        """
+        cur_pos = self.data.mocap_pos[self._mocap].astype(np.float64)
+        cur_quat = self.data.mocap_quat[self._mocap].astype(np.float64)
+        delta = pos - cur_pos
+        dist = float(np.linalg.norm(delta))
+        if dist > self.MAX_TRANSLATION:
+            pos = cur_pos + delta * (self.MAX_TRANSLATION / dist)
+        dot = float(np.dot(cur_quat, quat))
+        if dot < 0.0:  # q and -q are the same rotation: take the short way
+            quat, dot = -quat, -dot
+        angle = 2.0 * math.acos(min(1.0, dot))
+        if angle > self.MAX_ROTATION:
+            t = self.MAX_ROTATION / angle
+            half = angle / 2.0
+            quat = (
+                math.sin((1 - t) * half) * cur_quat + math.sin(t * half) * quat
+            ) / math.sin(half)
+            quat = quat / np.linalg.norm(quat)
+        return pos, quat
 
     def proprio(self) -> np.ndarray:
         """End-effector position (3), quaternion (4, w >= 0), finger positions (2): float32 [9]."""

@@ -35,7 +35,12 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from tqdm import tqdm
 
 from dipole_trl.data import DemonstrationWriter
-from dipole_trl.envs.base import EPISODE_KEY, EXPERT_ACTION_KEY, episode_seed_of
+from dipole_trl.envs.base import (
+    BENCHMARK_VERSION,
+    EPISODE_KEY,
+    EXPERT_ACTION_KEY,
+    episode_seed_of,
+)
 from dipole_trl.envs.make import TASKS, make_env, task_class
 from dipole_trl.envs.randomization import LEVELS, SPLITS
 from dipole_trl.keys import (
@@ -113,6 +118,7 @@ def generate(
         )
     metadata = {
         "task": task,
+        "benchmark_version": BENCHMARK_VERSION,
         "level": level,
         "split": split,
         "variant": variant,

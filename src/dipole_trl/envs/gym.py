@@ -1,4 +1,4 @@
-"""Gymnasium registration of the benchmark: ``dipole_trl/<Task>-<Level>-<Split>-v0``.
+"""Gymnasium registration of the benchmark: ``dipole_trl/<Task>-<Level>-<Split>-v1``.
 
 Importing :mod:`dipole_trl.envs` registers 36 ids: ``<Task>`` in ``CloseBox``,
 ``StackCube``, ``PickSoup``, ``PickButter``, ``PickJuice``, ``PickTomato``; ``<Level>`` in
@@ -13,7 +13,7 @@ Observations are a dict with the TorchRL env's layout (``rgb`` uint8 [3, H, W], 
 Examples:
     >>> import gymnasium as gym
     >>> import dipole_trl.envs
-    >>> env = gym.make("dipole_trl/CloseBox-L1-OOD-v0", image_size=32, num_points=64)
+    >>> env = gym.make("dipole_trl/CloseBox-L1-OOD-v1", image_size=32, num_points=64)
     >>> obs, info = env.reset(seed=0)
     >>> obs["point_cloud"].shape, info["success"]
     ((64, 3), False)
@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from dipole_trl.envs.base import BENCHMARK_VERSION
 from dipole_trl.envs.make import TASKS, make_base_env
 from dipole_trl.envs.randomization import LEVELS, SPLITS
 from dipole_trl.transforms import depth_to_point_cloud
@@ -34,9 +35,9 @@ __all__ = ["TabletopGymEnv", "gym_id", "register_envs", "GYM_IDS"]
 
 
 def gym_id(task: str, level: str, split: str) -> str:
-    """``gym_id("pick_soup", "L1", "ood")`` -> ``"dipole_trl/PickSoup-L1-OOD-v0"``."""
+    """``gym_id("pick_soup", "L1", "ood")`` -> ``"dipole_trl/PickSoup-L1-OOD-v1"``."""
     camel = "".join(part.capitalize() for part in task.split("_"))
-    return f"dipole_trl/{camel}-{level}-{split.upper()}-v0"
+    return f"dipole_trl/{camel}-{level}-{split.upper()}-v{BENCHMARK_VERSION}"
 
 
 class TabletopGymEnv(gymnasium.Env):

@@ -94,9 +94,11 @@ class CloseBoxEnv(TabletopEnv):
         def at(bx, by, bz):  # box frame -> table frame
             return (x + c * bx - s * by, y + s * bx + c * by, bz)
 
+        # Closed fingers push the lid whatever the hand's yaw: the hand keeps the table's
+        # yaw, so only the path, not the orientation, depends on how the box is turned.
         return [
-            self.waypoint(at(0, 0.21, 0.30), yaw, 0.0, speed=0.03),
-            self.waypoint(at(0, 0.20, 0.16), yaw, 0.0, speed=0.03),
-            self.waypoint(at(0, -0.02, 0.16), yaw, 0.0, speed=0.015, timeout=40),
-            self.waypoint(at(0, -0.04, 0.13), yaw, 0.0, speed=0.015),
+            self.waypoint(at(0, 0.21, 0.30), 0.0, 0.0, speed=0.03),
+            self.waypoint(at(0, 0.20, 0.16), 0.0, 0.0, speed=0.03),
+            self.waypoint(at(0, -0.02, 0.16), 0.0, 0.0, speed=0.015, timeout=40),
+            self.waypoint(at(0, -0.04, 0.13), 0.0, 0.0, speed=0.015),
         ]
