@@ -19,7 +19,9 @@ import argparse
 import json
 from pathlib import Path
 
-from dipole_trl.checkpoint import load_checkpoint, load_policy
+import torch
+
+from dipole_trl.checkpoint import build_policy, load_checkpoint, load_policy
 from dipole_trl.data import DemonstrationBuffer
 from dipole_trl.eval import blind_replay, evaluate, plot_success, results_table
 
@@ -54,6 +56,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         "--raw", action="store_true", help="evaluate the trained weights, not the EMA"
     )
     parser.add_argument(
+        "--untrained",
+        action="store_true",
+        help="also evaluate the network with its initial weights (the training seed's)",
+    )
+    parser.add_argument(
         "--blind-data", default=None, help="demonstration dataset for the blind baseline"
     )
     parser.add_argument("--videos", type=int, default=0, help="rollout videos per split")
@@ -74,6 +81,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
         policy.sampler = args.sampler
     if args.num_inference_steps:
         policy.num_inference_steps = args.num_inference_steps
+    untrained = None
+    if args.untrained:  # as the training recipe builds it: same seed, same normalization
+        with torch.random.fork_rng():
+            torch.manual_seed(int(config.get("seed", 42)))
+            untrained = build_policy(state["policy"]).eval()
+        norms = {k: v for k, v in policy.state_dict().items() if "normalizer" in k}
+        untrained.load_state_dict(norms, strict=False)
+        untrained.sampler, untrained.num_inference_steps = (
+            policy.sampler,
+            policy.num_inference_steps,
+        )
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / "eval"
     out.mkdir(parents=True, exist_ok=True)
 
@@ -105,6 +123,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     ),
                 }
             )
+        if untrained is not None:
+            results.append({"policy": "untrained", **evaluate(untrained, progress=False, **common)})
         if blind_source is not None:
             results.append(blind_replay(blind_source, **common))
     (out / "results.json").write_text(

@@ -169,7 +169,7 @@ class Config:
 PRESETS: dict[str, dict] = {
     # The paper's Table S1 (the dataclass defaults); a GPU job.
     "paper": {},
-    # Sized for a 2-core CPU: small images and U-Net, DDIM sampling, fewer trials.
+    # Sized for a 2-core CPU: small images and U-Net, fewer steps and trials.
     "quick": dict(
         image_size=64,
         num_points=512,
@@ -182,11 +182,13 @@ PRESETS: dict[str, dict] = {
         steps_per_epoch=250,
         lr=3e-4,
         warmup_steps=100,
-        sampler="ddim",
-        num_inference_steps=10,
+        # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
+        # own chunks by 6.9 cm on average against 3.5 cm for DDPM-100 (docs/results.md)
+        sampler="ddpm",
+        num_inference_steps=100,
         log_every=25,
         checkpoint_every=1000,
-        eval_trials=50,
+        eval_trials=20,
         gen_workers=2,
     ),
     # The whole pipeline in about a minute: nothing learns, everything runs.
@@ -529,7 +531,9 @@ def main(cfg: Config) -> dict | None:
             )
         if cfg.eval_raw:
             raw = policy.to("cpu").eval()
-            results.append({"policy": f"{cfg.model}_raw", **evaluate(raw, progress=False, **common)})
+            results.append(
+                {"policy": f"{cfg.model}_raw", **evaluate(raw, progress=False, **common)}
+            )
         if cfg.eval_blind:
             results.append(blind_replay(buffer, **common))
         if untrained is not None:

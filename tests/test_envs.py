@@ -247,7 +247,9 @@ def test_a_far_action_is_approached_at_the_arm_speed_limit():
     env.step_state(action)
     moved = env.data.mocap_pos[env._mocap] - start
     assert np.linalg.norm(moved) == pytest.approx(env.MAX_TRANSLATION, rel=1e-9)
-    assert np.allclose(moved / np.linalg.norm(moved), (target - start) / np.linalg.norm(target - start))
+    assert np.allclose(
+        moved / np.linalg.norm(moved), (target - start) / np.linalg.norm(target - start)
+    )
     quat = env.data.mocap_quat[env._mocap]
     assert quat[3] > 0 and 2 * math.acos(quat[0]) == pytest.approx(env.MAX_ROTATION, rel=1e-6)
     steps = math.ceil(np.linalg.norm(target - start) / env.MAX_TRANSLATION)
@@ -257,7 +259,9 @@ def test_a_far_action_is_approached_at_the_arm_speed_limit():
     assert np.allclose(env.data.mocap_quat[env._mocap], action[3:7], atol=1e-9)
 
 
-@pytest.mark.parametrize("task, level", [("close_box", "L0"), ("pick_soup", "L2"), ("stack_cube", "L1")])
+@pytest.mark.parametrize(
+    "task, level", [("close_box", "L0"), ("pick_soup", "L2"), ("stack_cube", "L1")]
+)
 def test_the_speed_limit_leaves_the_experts_untouched(task, level):
     """Every expert moves slower than the arm's limit, so its actions are executed as given."""
     env = _make_base(task, level, render=False, expert=True, seed=3)

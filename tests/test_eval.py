@@ -53,10 +53,13 @@ RESULT_KEYS = {
 }
 
 
-def _make_oracle(n_action_steps: int = TA) -> TensorDictModule:
-    """Writes the scripted expert's current action, repeated, as the chunk to execute."""
+def _make_oracle(n_action_steps: int = TA, calls: list | None = None) -> TensorDictModule:
+    """Writes the scripted expert's current action, repeated, as the chunk to execute
+    (``calls`` collects the batch size of every query)."""
 
     def chunk(expert_action):
+        if calls is not None:
+            calls.append(expert_action.shape[0])
         return (
             expert_action.unsqueeze(-2).expand(*expert_action.shape[:-1], n_action_steps, 9).clone()
         )
@@ -106,6 +109,7 @@ def test_history_pads_at_reset_and_shifts_with_staggered_resets():
         num_points=POINTS,
         seed=3,
         expert=True,
+        end_on_success=True,  # episodes end at success: the sub-envs reset at different steps
     )
     try:
         td = env.reset()
@@ -227,6 +231,30 @@ def test_oracle_policy_succeeds_on_close_box():
     assert result["success_rate"] >= 0.8, result
     assert 10 < result["mean_episode_length"] < 80
     json.dumps(result)
+
+
+def test_lockstep_episodes_count_as_early_ending_ones_with_whole_batch_queries():
+    results, calls = {}, {}
+    for end_on_success in (True, False):
+        calls[end_on_success] = []
+        results[end_on_success] = evaluate(
+            _make_oracle(calls=calls[end_on_success]),
+            task="close_box",
+            num_trials=6,
+            num_envs=3,
+            n_obs_steps=TO,
+            n_action_steps=TA,
+            image_size=IMAGE,
+            num_points=POINTS,
+            env_kwargs={"expert": True, "end_on_success": end_on_success},
+            progress=False,
+        )
+    early, lockstep = results[True], results[False]
+    assert early["successes"] >= 5  # the counted episodes really end at different steps
+    for k in ("trials", "successes", "mean_episode_length"):
+        assert lockstep[k] == early[k], k
+    assert set(calls[False]) == {3}, "lockstep: every query holds the whole batch"
+    assert min(calls[True]) < 3 and len(calls[True]) > len(calls[False])
 
 
 def test_untrained_policy_is_counted_masking_restored_and_video_written(tmp_path):

@@ -108,13 +108,18 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
         "2",
         "--envs",
         "2",
+        "--untrained",
         "--blind-data",
         data_dir / "close_box-L0-32px-64pts-seed42-v1",
         "--out",
         tmp_path / "ev",
     )
     results = json.loads((tmp_path / "ev" / "results.json").read_text())["results"]
-    assert [(r["policy"], r["split"]) for r in results] == [("dipole", "ood"), ("blind", "ood")]
+    assert [(r["policy"], r["split"]) for r in results] == [
+        ("dipole", "ood"),
+        ("untrained", "ood"),
+        ("blind", "ood"),
+    ]
     assert "| close_box | L0 | ood | dipole | none |" in ev.stdout
 
 

@@ -106,6 +106,10 @@ class TabletopEnv(EnvBase):
             ``(seed, index)`` alone, so parallel workers and resumed runs can split one
             seeded stream of episodes without overlap.
         episode_stride: see ``episode_offset``.
+        end_on_success: ``True`` ends the episode at its first success
+            (``terminated``); ``False`` plays every episode to ``MAX_STEPS`` and latches
+            ``success`` once reached, so that a batch of envs resets in lockstep (the
+            evaluation's choice: a policy's chunks then stay aligned across the batch).
         device: the torch device of the tensordicts.
 
     Raises:
@@ -149,6 +153,7 @@ class TabletopEnv(EnvBase):
         expert: bool = False,
         episode_offset: int = 0,
         episode_stride: int = 1,
+        end_on_success: bool = True,
         device: str | torch.device = "cpu",
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
@@ -158,6 +163,8 @@ class TabletopEnv(EnvBase):
                 "expected an offset >= 0 and a stride >= 1"
             )
         self.episode_offset, self.episode_stride = int(episode_offset), int(episode_stride)
+        self.end_on_success = bool(end_on_success)
+        self._succeeded = False
         self.level, self.split = check_level(level), check_split(split)
         if variant is not None:
             allowed = (
@@ -424,6 +431,7 @@ class TabletopEnv(EnvBase):
             )
         mujoco.mj_step(self.model, self.data, nstep=10)  # let resting contacts settle
         self._steps = 0
+        self._succeeded = False
         self._cycle_light()
         mujoco.mj_forward(self.model, self.data)
         if self.expert:
@@ -477,9 +485,9 @@ class TabletopEnv(EnvBase):
         if angle > self.MAX_ROTATION:
             t = self.MAX_ROTATION / angle
             half = angle / 2.0
-            quat = (
-                math.sin((1 - t) * half) * cur_quat + math.sin(t * half) * quat
-            ) / math.sin(half)
+            quat = (math.sin((1 - t) * half) * cur_quat + math.sin(t * half) * quat) / math.sin(
+                half
+            )
             quat = quat / np.linalg.norm(quat)
         return pos, quat
 
@@ -515,6 +523,14 @@ class TabletopEnv(EnvBase):
 
     def _flags(self, success: bool, truncated: bool) -> dict:
         t = lambda v: torch.tensor([v], dtype=torch.bool)  # noqa: E731
+        if not self.end_on_success:  # success latches; only the time limit ends the episode
+            self._succeeded |= success
+            return {
+                "done": t(truncated),
+                "terminated": t(False),
+                "truncated": t(truncated),
+                "success": t(self._succeeded),
+            }
         return {
             "done": t(success or truncated),
             "terminated": t(success),

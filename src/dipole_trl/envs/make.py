@@ -45,6 +45,7 @@ def make_base_env(
     expert: bool = False,
     episode_offset: int = 0,
     episode_stride: int = 1,
+    end_on_success: bool = True,
     device: str | torch.device = "cpu",
 ) -> TabletopEnv:
     """The bare MuJoCo env (RGB-D, intrinsics, extrinsics, proprio; no point cloud)."""
@@ -59,6 +60,7 @@ def make_base_env(
         expert=expert,
         episode_offset=episode_offset,
         episode_stride=episode_stride,
+        end_on_success=end_on_success,
         device=device,
     )
 
@@ -75,6 +77,7 @@ def make_env(
     expert: bool = False,
     episode_offset: int = 0,
     episode_stride: int = 1,
+    end_on_success: bool = True,
     fps_backend: str = "auto",
     device: str | torch.device = "cpu",
 ) -> TransformedEnv:
@@ -97,6 +100,8 @@ def make_env(
             the episode index as ``"episode_index"``.
         episode_offset, episode_stride: which episodes of the seeded stream this env
             plays (index ``offset + k * stride``; see :class:`TabletopEnv`).
+        end_on_success: end an episode at its first success (``False``: play it to the
+            time limit with ``success`` latched; see :class:`TabletopEnv`).
         fps_backend: farthest point sampling backend of :class:`DepthToPointCloud`.
         device: torch device of the tensordicts.
 
@@ -128,6 +133,7 @@ def make_env(
         expert=expert,
         episode_offset=episode_offset,
         episode_stride=episode_stride,
+        end_on_success=end_on_success,
         device=device,
     )
     transform = DepthToPointCloud(

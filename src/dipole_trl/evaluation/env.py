@@ -88,6 +88,7 @@ def _make_sub_env(
     episode_stride: int,
     render: bool,
     expert: bool,
+    end_on_success: bool,
     device: str | torch.device,
 ) -> EnvBase:
     """One sub-env (module level, so that ``ParallelEnv`` workers can pickle it)."""
@@ -97,6 +98,7 @@ def _make_sub_env(
         expert=expert,
         episode_offset=episode_offset,
         episode_stride=episode_stride,
+        end_on_success=end_on_success,
         device=device,
     )
     if render:
@@ -141,6 +143,7 @@ def make_eval_env(
     max_steps: int | None = None,
     render: bool = True,
     expert: bool = False,
+    end_on_success: bool = False,
     device: str | torch.device = "cpu",
 ) -> TransformedEnv:
     """A batch of ``num_envs`` benchmark envs playing disjoint episodes, with observation history.
@@ -178,6 +181,12 @@ def make_eval_env(
             ``MAX_STEPS``).
         render: ``False`` builds camera-less envs (proprio only; the blind baseline).
         expert: also yield ``"expert_action"`` and ``"episode_index"``.
+        end_on_success: ``False`` (default) plays every episode to the time limit with
+            ``success`` latched at its first success, so that the sub-envs reset
+            together and a chunked policy is queried for the whole batch at once; with
+            ``True`` early successes reset sub-envs at different steps and every later
+            chunk is computed for a few envs at a time (up to ``Ta`` times more policy
+            calls).
         device: torch device of the envs.
 
     Examples:
@@ -207,6 +216,7 @@ def make_eval_env(
             episode_stride=num_envs,
             render=render,
             expert=expert,
+            end_on_success=end_on_success,
             device=device,
         )
         for i in range(num_envs)

@@ -49,6 +49,9 @@ class _EpisodeCounter:
         self.num_envs, self.num_trials, self.num_videos = num_envs, num_trials, num_videos
         self.rgb_key = rgb_key
         self.played = [0] * num_envs  # episodes finished by each sub-env
+        self.hit: list[int | None] = [
+            None
+        ] * num_envs  # step of the current episode's first success
         self.success: dict[int, bool] = {}
         self.length: dict[int, int] = {}
         self.index_seen: dict[int, int] = {}  # the env's own "episode_index", when it has one
@@ -80,6 +83,8 @@ class _EpisodeCounter:
                 episode = self.episode_of(i)
                 if rgb is not None and episode < self.num_videos:
                     self.frames.setdefault(episode, []).append(rgb[i, t].permute(1, 2, 0).numpy())
+                if success[i, t] and self.hit[i] is None:  # success may latch (lockstep envs)
+                    self.hit[i] = int(steps[i, t])
                 if not done[i, t]:
                     continue
                 if rgb is not None and episode in self.frames:
@@ -87,7 +92,8 @@ class _EpisodeCounter:
                     self.videos[episode] = np.stack(self.frames.pop(episode))
                 if episode < self.num_trials and episode not in self.success:
                     self.success[episode] = bool(success[i, t])
-                    self.length[episode] = int(steps[i, t])
+                    # steps to the first success, or to the time limit
+                    self.length[episode] = self.hit[i] if success[i, t] else int(steps[i, t])
                     if index is not None:  # the env tells its own episode index: check it
                         self.index_seen[episode] = int(index[i, t])
                         if self.index_seen[episode] != episode:
@@ -98,6 +104,7 @@ class _EpisodeCounter:
                             )
                     new += 1
                 self.played[i] += 1
+                self.hit[i] = None
         return new
 
     def summary(self) -> dict[str, Any]:
