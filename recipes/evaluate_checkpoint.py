@@ -19,8 +19,6 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
-
 from dipole_trl.checkpoint import build_policy, load_checkpoint, load_policy
 from dipole_trl.data import DemonstrationBuffer
 from dipole_trl.eval import blind_replay, evaluate, plot_success, results_table
@@ -83,9 +81,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         policy.num_inference_steps = args.num_inference_steps
     untrained = None
     if args.untrained:  # as the training recipe builds it: same seed, same normalization
-        with torch.random.fork_rng():
-            torch.manual_seed(int(config.get("seed", 42)))
-            untrained = build_policy(state["policy"]).eval()
+        untrained = build_policy(state["policy"], seed=int(config.get("seed", 42))).eval()
         norms = {k: v for k, v in policy.state_dict().items() if "normalizer" in k}
         untrained.load_state_dict(norms, strict=False)
         untrained.sampler, untrained.num_inference_steps = (

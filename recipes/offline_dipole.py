@@ -499,9 +499,7 @@ def main(cfg: Config) -> dict | None:
         maskings += ["rgb", "point_cloud"]
     untrained = None
     if cfg.eval_untrained:
-        with torch.random.fork_rng():
-            torch.manual_seed(cfg.seed)
-            untrained = build_policy(spec).eval()
+        untrained = build_policy(spec, seed=cfg.seed).eval()
         untrained.set_normalization(stats)  # same action range: only the learning is missing
     results = []
     for split in ("iid", "ood"):

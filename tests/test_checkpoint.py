@@ -100,3 +100,13 @@ def test_failed_write_keeps_the_previous_checkpoint(tmp_path):
         save_checkpoint(path, {"step": 2, "bad": Unpicklable()})
     assert load_checkpoint(path)["step"] == 1
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_build_policy_with_a_seed_repeats_its_weights_and_leaves_the_rng_alone():
+    torch.manual_seed(0)
+    state = torch.get_rng_state()
+    a, b = build_policy(_spec(), seed=7), build_policy(_spec(), seed=7)
+    assert torch.equal(torch.get_rng_state(), state)
+    c = build_policy(_spec(), seed=8)
+    pa, pb, pc = (torch.cat([p.flatten() for p in m.parameters()]) for m in (a, b, c))
+    assert torch.equal(pa, pb) and not torch.equal(pa, pc)

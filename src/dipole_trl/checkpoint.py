@@ -59,13 +59,26 @@ def policy_spec(name: str, *, action_dim: int, proprio_dim: int, **overrides: An
     return {"name": name, "action_dim": action_dim, "proprio_dim": proprio_dim, "overrides": clean}
 
 
-def build_policy(spec: Mapping[str, Any]) -> DiffusionPolicy:
-    """``make_policy`` from a :func:`policy_spec` dict."""
+def build_policy(spec: Mapping[str, Any], *, seed: int | None = None) -> DiffusionPolicy:
+    """``make_policy`` from a :func:`policy_spec` dict.
+
+    Keyword Args:
+        seed: initialize the weights from this torch seed, leaving the caller's RNG
+            untouched (the recipe's "untrained network" baseline); ``None`` draws them
+            from the current RNG.
+    """
     # tuples (down_dims, nested keys) come back from plain containers as lists
     overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in spec["overrides"].items()}
-    return make_policy(
-        spec["name"], action_dim=spec["action_dim"], proprio_dim=spec["proprio_dim"], **overrides
-    )
+    if seed is None:
+        return make_policy(
+            spec["name"],
+            action_dim=spec["action_dim"],
+            proprio_dim=spec["proprio_dim"],
+            **overrides,
+        )
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return build_policy(spec)
 
 
 def get_rng_state() -> dict:
