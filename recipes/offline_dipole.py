@@ -183,7 +183,7 @@ PRESETS: dict[str, dict] = {
         lr=3e-4,
         warmup_steps=100,
         # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
-        # own chunks by 6.9 cm on average against 3.5 cm for DDPM-100 (docs/results.md)
+        # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100 (bench/bench_chunks.py)
         sampler="ddpm",
         num_inference_steps=100,
         log_every=25,

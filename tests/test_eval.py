@@ -67,9 +67,26 @@ def _make_oracle(n_action_steps: int = TA, calls: list | None = None) -> TensorD
     return TensorDictModule(chunk, in_keys=["expert_action"], out_keys=["action_chunk"])
 
 
-def _make_tiny_policy():
+def _evaluate_oracle(oracle=None, *, num_trials=6, num_envs=3, env_kwargs=None, **kwargs):
+    """The expert-reading oracle evaluated on close_box at the tiny observation sizes."""
+    return evaluate(
+        _make_oracle() if oracle is None else oracle,
+        task="close_box",
+        num_trials=num_trials,
+        num_envs=num_envs,
+        n_obs_steps=TO,
+        n_action_steps=TA,
+        image_size=IMAGE,
+        num_points=POINTS,
+        env_kwargs={"expert": True, **(env_kwargs or {})},
+        progress=False,
+        **kwargs,
+    )
+
+
+def _make_tiny_policy(name: str = "dipole"):
     return make_policy(
-        "dipole",
+        name,
         action_dim=9,
         proprio_dim=9,
         image_size=IMAGE,
@@ -214,18 +231,7 @@ def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
 
 
 def test_oracle_policy_succeeds_on_close_box():
-    result = evaluate(
-        _make_oracle(),
-        task="close_box",
-        num_trials=6,
-        num_envs=3,
-        n_obs_steps=TO,
-        n_action_steps=TA,
-        image_size=IMAGE,
-        num_points=POINTS,
-        env_kwargs={"expert": True},
-        progress=False,
-    )
+    result = _evaluate_oracle()
     assert RESULT_KEYS <= set(result)
     assert result["trials"] == 6
     assert result["success_rate"] >= 0.8, result
@@ -237,17 +243,9 @@ def test_lockstep_episodes_count_as_early_ending_ones_with_whole_batch_queries()
     results, calls = {}, {}
     for end_on_success in (True, False):
         calls[end_on_success] = []
-        results[end_on_success] = evaluate(
+        results[end_on_success] = _evaluate_oracle(
             _make_oracle(calls=calls[end_on_success]),
-            task="close_box",
-            num_trials=6,
-            num_envs=3,
-            n_obs_steps=TO,
-            n_action_steps=TA,
-            image_size=IMAGE,
-            num_points=POINTS,
-            env_kwargs={"expert": True, "end_on_success": end_on_success},
-            progress=False,
+            env_kwargs={"end_on_success": end_on_success},
         )
     early, lockstep = results[True], results[False]
     assert early["successes"] >= 5  # the counted episodes really end at different steps
@@ -299,37 +297,17 @@ def test_masking_needs_an_encoder():
 
 
 def test_a_policy_reading_a_missing_observation_is_refused_by_name():
-    policy = make_policy(
-        "dipole_early_fusion",
-        action_dim=9,
-        proprio_dim=9,
-        image_size=IMAGE,
-        num_points=POINTS,
-        down_dims=(16, 32, 64),
-        num_inference_steps=2,
-        n_obs_steps=TO,
-        horizon=8,
-        n_action_steps=TA,
-    )
+    policy = _make_tiny_policy("dipole_early_fusion")
     with pytest.raises(KeyError, match="point_color"):
         evaluate(policy, task="close_box", num_trials=1, num_envs=1, progress=False)
 
 
 @pytest.mark.slow
 def test_parallel_env_matches_serial():
-    kwargs = dict(
-        task="close_box",
-        num_trials=4,
-        num_envs=2,
-        seed=2,
-        n_obs_steps=TO,
-        n_action_steps=TA,
-        image_size=IMAGE,
-        num_points=POINTS,
-        env_kwargs={"expert": True},
-        progress=False,
-    )
-    results = [evaluate(_make_oracle(), parallel=parallel, **kwargs) for parallel in (False, True)]
+    results = [
+        _evaluate_oracle(num_trials=4, num_envs=2, seed=2, parallel=parallel)
+        for parallel in (False, True)
+    ]
     assert results[0]["successes"] == results[1]["successes"]
     assert results[0]["mean_episode_length"] == results[1]["mean_episode_length"]
 

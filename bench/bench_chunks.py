@@ -1,0 +1,90 @@
+"""How far a trained policy's executed chunks land from its own demonstrations, per sampler.
+
+Usage::
+
+    python bench/bench_chunks.py runs/quick/checkpoint.pt data/close_box-L0-64px-512pts-seed42-v1
+    python bench/bench_chunks.py CKPT DATA --samplers ddpm:100 ddim:10 --raw
+
+For windows of the first ``--episodes`` demonstrations (every other one, steps 1, 9, 17,
+25), the policy sees the demonstration's own observations and predicts a chunk; the
+figure is the mean distance (metres) between the executed chunk's end-effector positions
+and the demonstrated ones. It separates "the network has not learned" from "the sampler
+loses what it learned" (the DDIM vs DDPM figures of docs/policy.md and docs/results.md).
+The diffusion noise is seeded per window, so the figures repeat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+
+import torch
+from tensordict import TensorDict
+
+from dipole_trl import keys
+from dipole_trl.checkpoint import build_policy, load_checkpoint
+from dipole_trl.data import DemonstrationBuffer
+
+
+def chunk_errors(policy, buffer: DemonstrationBuffer, episodes: int) -> list[float]:
+    to, ta = policy.n_obs_steps, policy.n_action_steps
+    obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
+    errors = []
+    for e in range(0, min(episodes, len(buffer.episodes)), 2):
+        ep = buffer.episode(e)
+        for t in (1, 9, 17, 25):
+            if t - to + 1 < 0 or t + ta > len(ep):
+                continue
+            obs = TensorDict(
+                {k: ep[k][t - to + 1 : t + 1].unsqueeze(0) for k in obs_keys}, batch_size=[1]
+            )
+            torch.manual_seed(0)
+            chunk = policy(obs)[keys.ACTION_CHUNK_KEY][0, :, :3]
+            true = ep[keys.ACTION_KEY][t : t + ta, :3]
+            errors.append((chunk - true).norm(dim=-1).mean().item())
+    return errors
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("data", help="the demonstration dataset the checkpoint was trained on")
+    parser.add_argument(
+        "--samplers", nargs="+", default=["ddpm:100", "ddpm:25", "ddim:10", "ddim:100"]
+    )
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--raw", action="store_true", help="trained weights instead of the EMA")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    state = load_checkpoint(args.checkpoint)
+    weights = (
+        state["model"]
+        if args.raw
+        else {k[len("module.") :]: v for k, v in state["ema"].items() if k.startswith("module.")}
+    )
+    buffer = DemonstrationBuffer(args.data, horizon=1)
+    print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
+    print("| sampler | steps | windows | mean miss (cm) | median (cm) |")
+    print("|---|---:|---:|---:|---:|")
+    for item in args.samplers:
+        sampler, steps = item.split(":")
+        spec = {
+            **state["policy"],
+            "overrides": {
+                **state["policy"]["overrides"],
+                "sampler": sampler,
+                "num_inference_steps": int(steps),
+            },
+        }
+        policy = build_policy(spec)
+        policy.load_state_dict(weights)
+        errors = chunk_errors(policy.eval(), buffer, args.episodes)
+        print(
+            f"| {sampler} | {steps} | {len(errors)} | {100 * statistics.mean(errors):.1f} "
+            f"| {100 * statistics.median(errors):.1f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
