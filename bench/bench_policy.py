@@ -5,6 +5,7 @@ Usage::
     python bench/bench_policy.py                 # paper configuration and the small preset
     python bench/bench_policy.py --preset small  # the small preset only (~1 min)
     python bench/bench_policy.py --threads 1
+    python bench/bench_policy.py --preset quick --train-batches 32 --precisions fp32 bf16
 
 Prints markdown tables; the latest figures are kept in ``docs/performance.md``.
 Timings are medians over ``--repeats`` runs after one warm-up run.
@@ -28,6 +29,15 @@ PRESETS = {
     "paper": dict(image_size=256, num_points=4096),
     # A CPU-sized preset: smaller images, points and U-Net, same architecture otherwise.
     "small": dict(image_size=96, num_points=1024, down_dims=(64, 128, 256)),
+    # The recipe's quick preset (recipes/offline_dipole.py).
+    "quick": dict(
+        image_size=64,
+        num_points=256,
+        down_dims=(64, 128, 256),
+        n_obs_steps=2,
+        horizon=16,
+        n_action_steps=8,
+    ),
 }
 
 
@@ -69,10 +79,17 @@ def parameter_rows(policy) -> list[tuple[str, int]]:
     return rows
 
 
-def bench_preset(name: str, repeats: int, train_batches: list[int]) -> None:
+def bench_preset(
+    name: str,
+    repeats: int,
+    train_batches: list[int],
+    precisions: list[str],
+    num_points: int | None = None,
+) -> None:
     torch.manual_seed(42)
-    policy = make_policy("dipole", action_dim=9, proprio_dim=9, **PRESETS[name])
-    print(f"\n### {name}: {PRESETS[name]}\n")
+    settings = {**PRESETS[name], **({"num_points": num_points} if num_points else {})}
+    policy = make_policy("dipole", action_dim=9, proprio_dim=9, **settings)
+    print(f"\n### {name}: {settings}\n")
     print("| part | parameters |\n|---|---:|")
     for part, n in parameter_rows(policy):
         print(f"| {part} | {n:,} |")
@@ -124,17 +141,40 @@ def bench_preset(name: str, repeats: int, train_batches: list[int]) -> None:
     for b in train_batches:
         batch = make_batch(policy, b)
 
-        def step(batch=batch):
-            opt.zero_grad(set_to_none=True)
-            loss_fn(batch)["loss_diffusion"].backward()
-            opt.step()
+        frames = torch.rand(b * policy.n_obs_steps, 3, policy.image_size, policy.image_size)
+        clouds = torch.randn(b * policy.n_obs_steps, policy.num_points, 3)
+        for precision in precisions:
+            bf16 = precision == "bf16"
+            for label, encoder, x in (
+                ("RGB encoder", policy.obs_encoder.rgb_encoder, frames),
+                ("point encoder", policy.obs_encoder.point_encoder, clouds),
+            ):
 
-        rows.append(
-            (
-                f"training step, batch {b} (forward + backward + AdamW)",
-                timed(step, max(1, repeats // 2)),
+                def encode(encoder=encoder, x=x, bf16=bf16):
+                    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                        y = encoder(x)
+                    y.float().sum().backward()
+
+                rows.append(
+                    (
+                        f"{label} forward + backward, {len(x)} inputs ({b} x To), {precision}",
+                        timed(encode, max(1, repeats // 2)),
+                    )
+                )
+
+            def step(batch=batch, bf16=bf16):
+                opt.zero_grad(set_to_none=True)
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                    loss = loss_fn(batch)["loss_diffusion"]
+                loss.backward()
+                opt.step()
+
+            rows.append(
+                (
+                    f"training step, batch {b}, {precision} (forward + backward + AdamW)",
+                    timed(step, max(1, repeats // 2)),
+                )
             )
-        )
     print("\n| measurement | time |\n|---|---:|")
     for label, seconds in rows:
         print(f"| {label} | {seconds * 1e3:,.1f} ms |")
@@ -148,13 +188,21 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--train-batches", type=int, nargs="+", default=[8, 32])
+    parser.add_argument(
+        "--precisions",
+        nargs="+",
+        choices=["fp32", "bf16"],
+        default=["fp32"],
+        help="training-step autocast (bf16 pays off on CPUs with AMX and on GPUs)",
+    )
+    parser.add_argument("--num-points", type=int, default=None, help="override the preset's")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(
         f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or platform.machine()}"
     )
     for name in PRESETS if args.preset == "all" else [args.preset]:
-        bench_preset(name, args.repeats, args.train_batches)
+        bench_preset(name, args.repeats, args.train_batches, args.precisions, args.num_points)
 
 
 if __name__ == "__main__":

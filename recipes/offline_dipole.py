@@ -12,6 +12,7 @@ Usage::
     python recipes/offline_dipole.py --preset paper --task pick_butter --level L2 --device cuda
     python recipes/offline_dipole.py --preset paper --model rgb_resnet18
     python recipes/offline_dipole.py --preset paper --model dipole_no_dropout
+    python recipes/offline_dipole.py --preset paper --device cuda --precision bf16
 
     # continue an interrupted run exactly where its last checkpoint left it
     python recipes/offline_dipole.py --preset quick --out runs/quick --resume
@@ -60,7 +61,7 @@ from dipole_trl.data import DemonstrationBuffer, read_metadata
 from dipole_trl.data.metadata import METADATA_FILE
 from dipole_trl.envs.base import BENCHMARK_VERSION
 from dipole_trl.keys import ACTION_KEY, PROPRIO_KEY
-from dipole_trl.training import encoder_grad_norms
+from dipole_trl.training import PRECISIONS, autocast_dtype, encoder_grad_norms
 
 
 # ----------------------------------------------------------------------------- config
@@ -89,6 +90,9 @@ class Config:
     """Seeds demonstrations, initialization, sampling and evaluation."""
     device: str = "cpu"
     """Training device: cpu or cuda (each DDP rank takes cuda:LOCAL_RANK)."""
+    precision: str = "fp32"
+    """Training forward pass: fp32, bf16 (torch.autocast; the loss stays fp32) or auto (bf16
+    where the device has bf16 matrix units: a CUDA GPU that supports it, a CPU with AMX)."""
     # observation and action timing (paper Table S1)
     image_size: int = 256
     """Side of the square RGB frames, pixels."""
@@ -169,19 +173,21 @@ class Config:
 PRESETS: dict[str, dict] = {
     # The paper's Table S1 (the dataclass defaults); a GPU job.
     "paper": {},
-    # Sized for a 2-core CPU: small images and U-Net, fewer steps and trials.
+    # Sized for a 2-core CPU: small images, points and U-Net, fewer steps and trials.
+    # docs/results.md compares it with the earlier settings (512 points, lr 3e-4, fp32).
     "quick": dict(
         image_size=64,
-        num_points=512,
+        num_points=256,  # the PointNet costs 0.24 s a step at 512 points, 0.07 s at 256
         n_obs_steps=2,
-        horizon=16,
+        horizon=16,  # the paper's 8 / 4 reached no more here (docs/results.md)
         n_action_steps=8,
         down_dims=(64, 128, 256),
         batch_size=32,
-        num_epochs=8,
-        steps_per_epoch=250,
-        lr=3e-4,
+        num_epochs=12,
+        steps_per_epoch=200,
+        lr=1e-3,  # the loss after 2,400 steps: 0.016 at 3e-4, 0.009 at 1e-3
         warmup_steps=100,
+        precision="auto",  # bf16 on a CPU with AMX: 438 ms a step against 525 ms in fp32
         # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
         # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100 (bench/bench_chunks.py)
         sampler="ddpm",
@@ -189,6 +195,7 @@ PRESETS: dict[str, dict] = {
         log_every=25,
         checkpoint_every=1000,
         eval_trials=20,
+        eval_envs=20,  # one lockstep batch per row: 33 s a row against 75 s with 10 envs
         gen_workers=2,
     ),
     # The whole pipeline in about a minute: nothing learns, everything runs.
@@ -246,6 +253,8 @@ def parse_config(argv: list[str] | None = None) -> Config:
             kind = float if name == "betas" else int
             value = tuple(kind(v) for v in value.split(","))
         values[name] = value
+    if values.get("precision", Config.precision) not in PRECISIONS:
+        parser.error(f"--precision: got {values['precision']!r}, expected one of {PRECISIONS}")
     return Config(**values)
 
 
@@ -300,6 +309,8 @@ def main(cfg: Config) -> dict | None:
         if use_cuda:
             device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
             torch.cuda.set_device(device)
+    amp_dtype = autocast_dtype(cfg.precision, device)  # None: plain fp32
+    amp = amp_dtype is not None
     if cfg.batch_size % world:
         raise ValueError(f"--batch-size {cfg.batch_size} must be divisible by the {world} ranks")
     is_main = rank == 0
@@ -447,16 +458,19 @@ def main(cfg: Config) -> dict | None:
         t0 = time.perf_counter()
         batch = buffer.sample().to(device)
         t1 = time.perf_counter()
-        loss = train_loss(batch)["loss_diffusion"]
+        with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp):
+            loss = train_loss(batch)["loss_diffusion"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norms = encoder_grad_norms(policy)  # the paper's modality-collapse diagnostic (Eq. 1)
+        log_now = logger is not None and ((step + 1) % cfg.log_every == 0 or step == 0)
+        if log_now:  # the paper's modality-collapse diagnostic (Eq. 1)
+            grad_norms = encoder_grad_norms(policy)
         optimizer.step()
         scheduler.step()
         ema.update(policy)
         step += 1
         t2 = time.perf_counter()
-        if logger is not None and (step % cfg.log_every == 0 or step == 1):
+        if log_now:
             logger.log_scalar("loss", loss.item(), step)
             logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
             logger.log_scalar("time_data_s", t1 - t0, step)
@@ -475,7 +489,12 @@ def main(cfg: Config) -> dict | None:
             return None
     bar.close()
     save(ckpt_path)
-    summary = {"steps": step, "final_loss": loss.item(), "ranks": world}
+    summary = {
+        "steps": step,
+        "final_loss": loss.item(),
+        "ranks": world,
+        "precision": "bf16" if amp else "fp32",
+    }
     if world > 1:  # the ranks must hold identical weights after every synchronized step
         checksum = (
             torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum().item()

@@ -74,3 +74,19 @@ def test_loss_falls_on_a_fixed_batch():
             break
     last = _loss_at(loss_fn, batch).item()
     assert last < 0.1 * first, (first, last)
+
+
+def test_bf16_autocast_keeps_the_loss_fp32_and_close_to_fp32():
+    policy = make_small_policy("dipole")
+    loss_fn = DiffusionLoss(policy)
+    batch = make_obs((4,))
+    full = _loss_at(loss_fn, batch)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        half = _loss_at(loss_fn, batch)
+    assert half.dtype == torch.float32 and torch.isfinite(half)
+    assert half.item() != full.item()  # the networks really ran in bf16
+    # same draws: bf16's ~3 significant digits move the loss by well under 5 %
+    assert abs(half.item() - full.item()) < 0.05 * full.item()
+    half.backward()
+    grads = [p.grad for p in policy.obs_encoder.rgb_encoder.parameters() if p.grad is not None]
+    assert grads and all(g.dtype == torch.float32 and torch.isfinite(g).all() for g in grads)

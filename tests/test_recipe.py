@@ -180,3 +180,17 @@ def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
     _smoke(out, data_dir, "--skip-eval", "--logger", "wandb", "--num-epochs", "1")
     runs = list((out / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
     assert len(runs) == 1 and runs[0].stat().st_size > 0
+
+
+def test_bf16_training_runs_and_is_recorded(uninterrupted, data_dir, tmp_path):
+    out = tmp_path / "bf16"
+    _smoke(out, data_dir, "--skip-eval", "--precision", "bf16")
+    summary = json.loads((out / "train_summary.json").read_text())
+    assert summary["precision"] == "bf16" and summary["steps"] == 10
+    losses, reference = _losses(out), _losses(uninterrupted)
+    assert all(0 < v < 10 for v in losses.values())
+    # the same draws through bf16 networks: close to the fp32 run's losses, not equal
+    assert losses != reference
+    assert all(abs(losses[s] - reference[s]) < 0.1 * reference[s] for s in range(1, 4))
+    proc = _smoke(tmp_path / "bad", data_dir, "--skip-eval", "--precision", "fp16", check=False)
+    assert proc.returncode != 0 and "precision: got 'fp16', expected one of" in proc.stderr

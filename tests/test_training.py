@@ -67,3 +67,18 @@ def test_cosine_schedule_with_warmup():
     assert lrs[-1] < 1e-9 + 1e-4 * (1 - math.cos(math.pi / 1000)) and max(lrs) == pytest.approx(
         1e-4
     )
+
+
+def test_autocast_dtype_resolves_precision(monkeypatch):
+    from dipole_trl.training import autocast_dtype
+
+    assert autocast_dtype("fp32", "cpu") is None
+    assert autocast_dtype("bf16", "cpu") is torch.bfloat16
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
+    assert autocast_dtype("auto", "cpu") is torch.bfloat16
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    assert autocast_dtype("auto", "cpu") is None
+    monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)
+    assert autocast_dtype("auto", "cpu") is None  # a torch without the query: fp32
+    with pytest.raises(ValueError, match="precision: got 'fp16', expected one of"):
+        autocast_dtype("fp16", "cpu")

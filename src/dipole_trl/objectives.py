@@ -98,12 +98,14 @@ class DiffusionLoss(LossModule):
             tensordict, self.tensor_keys.action, trailing=(policy.horizon, policy.action_dim)
         )
         cond = policy.encode(tensordict).reshape(-1, policy.global_cond_dim)
-        target = policy.normalize_action(tensordict.get(self.tensor_keys.action).to(cond.dtype))
+        # Under bf16 autocast the networks' outputs are bf16; targets and error stay fp32.
+        dtype = torch.promote_types(cond.dtype, torch.float32)
+        target = policy.normalize_action(tensordict.get(self.tensor_keys.action).to(dtype))
         target = target.reshape(-1, policy.horizon, policy.action_dim)
         noise = torch.randn_like(target)
         timesteps = policy.scheduler.sample_timesteps(target.shape[0], target.device)
         noisy = policy.scheduler.add_noise(target, noise, timesteps)
-        error = (policy.predict_noise(noisy, timesteps, cond) - noise).pow(2)
+        error = (policy.predict_noise(noisy, timesteps, cond).to(dtype) - noise).pow(2)
         error = error.reshape(*batch, policy.horizon, policy.action_dim)
 
         mask = None

@@ -14,7 +14,15 @@ import math
 import torch
 from torch import nn
 
-__all__ = ["EMA", "ema_decay", "encoder_grad_norms", "make_optimizer", "make_lr_scheduler"]
+__all__ = [
+    "EMA",
+    "PRECISIONS",
+    "autocast_dtype",
+    "ema_decay",
+    "encoder_grad_norms",
+    "make_optimizer",
+    "make_lr_scheduler",
+]
 
 
 def ema_decay(step: int, *, power: float = 0.75, max_decay: float = 0.9999) -> float:
@@ -143,3 +151,33 @@ def encoder_grad_norms(policy: nn.Module) -> dict[str, float]:
             else 0.0
         )
     return norms
+
+
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | None:
+    """The dtype to autocast the training forward pass to, or ``None`` for plain fp32.
+
+    Args:
+        precision: ``"fp32"``, ``"bf16"`` or ``"auto"``: bf16 where ``device`` has bf16
+            matrix units (a CUDA GPU that supports bf16; a CPU with AMX tiles), fp32
+            elsewhere, where bf16 would run slower than fp32.
+        device: the training device.
+
+    Examples:
+        >>> autocast_dtype("fp32", "cpu") is None
+        True
+        >>> autocast_dtype("bf16", "cpu")
+        torch.bfloat16
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: got {precision!r}, expected one of {PRECISIONS}")
+    device = torch.device(device)
+    if precision == "auto":
+        if device.type == "cuda":
+            fast = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        else:  # torch has no public query for AMX; this private one exists since 2.3
+            fast = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+        precision = "bf16" if fast else "fp32"
+    return torch.bfloat16 if precision == "bf16" else None

@@ -1,0 +1,127 @@
+"""A trained policy replayed closed loop on its own demonstrations' layouts, step by step.
+
+Usage::
+
+    python bench/trace_rollouts.py runs/quick/checkpoint.pt data/close_box-L0-64px-256pts-seed42-v1
+    python bench/trace_rollouts.py CKPT DATA --episodes 10 --raw --trace 0
+
+Each episode ``k`` of the dataset is replayed in the environment with the same layout
+(the generator's ``seed`` and the episode's ``attempt``): the observations at reset are
+the demonstration's own. The policy acts closed loop, executing ``n_action_steps`` of
+each chunk. Per episode it prints whether and when the policy succeeds, how far its hand
+is from the demonstration's hand at the same step (mean over the demonstration's
+length), and the share of executed positions pinned at the edge of the action range
+(where the sampler clips ``[-1, 1]``). ``--trace k`` prints episode ``k`` step by step.
+It separates "the policy cannot reproduce what it was trained on" from "it does not
+generalize" (docs/results.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import statistics
+
+import torch
+from tensordict import TensorDict
+
+from dipole_trl import keys
+from dipole_trl.checkpoint import build_policy, load_checkpoint
+from dipole_trl.data import DemonstrationBuffer, read_metadata
+from dipole_trl.envs import make_env
+
+
+def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
+    to, ta = policy.n_obs_steps, policy.n_action_steps
+    obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
+    lo = policy.action_normalizer.unnormalize(-torch.ones(policy.action_dim))[:3]
+    hi = policy.action_normalizer.unnormalize(torch.ones(policy.action_dim))[:3]
+    td = env.reset()
+    history = collections.deque([td.select(*obs_keys).clone()] * to, maxlen=to)
+    gaps, pinned, success_step = [], 0, None
+    for t in range(max_steps):
+        if t % ta == 0:
+            obs = torch.stack(list(history)).unsqueeze(0)
+            obs = TensorDict({k: obs[k] for k in obs_keys}, batch_size=[1])
+            chunk = policy(obs)[keys.ACTION_CHUNK_KEY][0]
+        action = chunk[t % ta]
+        pinned += int(((action[:3] - lo).abs() < 1e-3).any() or ((action[:3] - hi).abs() < 1e-3).any())
+        td.set(keys.ACTION_KEY, action)
+        td = env.step(td)["next"]
+        history.append(td.select(*obs_keys).clone())
+        hand = td[keys.PROPRIO_KEY][:3]
+        demo_hand = demo[keys.PROPRIO_KEY][min(t + 1, len(demo) - 1)][:3]
+        if t + 1 < len(demo):
+            gaps.append((hand - demo_hand).norm().item())
+        if trace:
+            print(
+                f"  step {t:2d}  hand {[round(v, 3) for v in hand.tolist()]}  "
+                f"demo {[round(v, 3) for v in demo_hand.tolist()]}  success {bool(td['success'])}"
+            )
+        if bool(td["success"]):
+            success_step = t + 1
+            break
+    return {
+        "success_step": success_step,
+        "gap_cm": 100 * statistics.mean(gaps) if gaps else float("nan"),
+        "pinned": pinned / (t + 1),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("data", help="the demonstration dataset the checkpoint was trained on")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--raw", action="store_true", help="trained weights instead of the EMA")
+    parser.add_argument("--trace", type=int, nargs="*", default=[], help="episodes to print")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    state = load_checkpoint(args.checkpoint)
+    weights = (
+        state["model"]
+        if args.raw
+        else {k[len("module.") :]: v for k, v in state["ema"].items() if k.startswith("module.")}
+    )
+    policy = build_policy(state["policy"])
+    policy.load_state_dict(weights)
+    policy.eval()
+    meta = read_metadata(args.data)
+    info = meta["info"]
+    buffer = DemonstrationBuffer(args.data, horizon=1)
+    print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
+    print("| episode | demo steps | success at step | mean hand gap (cm) | pinned at range edge |")
+    print("|---:|---:|---:|---:|---:|")
+    results = []
+    for e in range(min(args.episodes, len(buffer.episodes))):
+        env = make_env(
+            info["task"],
+            info["level"],
+            info["split"],
+            seed=info["seed"],
+            episode_offset=meta["episodes"][e]["info"]["attempt"],
+            image_size=info["image_size"],
+            num_points=info["num_points"],
+            variant=info["variant"],
+        )
+        demo = buffer.episode(e)
+        r = rollout(policy, env, demo, max_steps=info["max_steps"], trace=e in args.trace)
+        results.append(r)
+        print(
+            f"| {e} | {len(demo)} | {r['success_step'] or '-'} | {r['gap_cm']:.1f} "
+            f"| {100 * r['pinned']:.0f} % |"
+        )
+        env.close()
+    wins = sum(r["success_step"] is not None for r in results)
+    print(
+        f"\n{wins} / {len(results)} demonstrations reproduced; mean hand gap "
+        f"{statistics.mean(r['gap_cm'] for r in results):.1f} cm"
+    )
+
+
+if __name__ == "__main__":
+    main()
