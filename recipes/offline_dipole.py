@@ -185,7 +185,7 @@ PRESETS: dict[str, dict] = {
         batch_size=32,
         num_epochs=12,
         steps_per_epoch=200,
-        lr=1e-3,  # the loss after 2,400 steps: 0.016 at 3e-4, 0.009 at 1e-3
+        lr=1e-3,  # mean loss of the last 200 of 2,400 steps: 0.017 at 3e-4, 0.011 at 1e-3
         warmup_steps=100,
         precision="auto",  # bf16 on a CPU with AMX: 438 ms a step against 525 ms in fp32
         # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
