@@ -46,7 +46,9 @@ def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
             obs = TensorDict({k: obs[k] for k in obs_keys}, batch_size=[1])
             chunk = policy(obs)[keys.ACTION_CHUNK_KEY][0]
         action = chunk[t % ta]
-        pinned += int(((action[:3] - lo).abs() < 1e-3).any() or ((action[:3] - hi).abs() < 1e-3).any())
+        pinned += int(
+            ((action[:3] - lo).abs() < 1e-3).any() or ((action[:3] - hi).abs() < 1e-3).any()
+        )
         td.set(keys.ACTION_KEY, action)
         td = env.step(td)["next"]
         history.append(td.select(*obs_keys).clone())

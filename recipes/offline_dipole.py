@@ -177,7 +177,7 @@ PRESETS: dict[str, dict] = {
     # docs/results.md compares it with the earlier settings (512 points, lr 3e-4, fp32).
     "quick": dict(
         image_size=64,
-        num_points=256,  # the PointNet costs 0.24 s a step at 512 points, 0.07 s at 256
+        num_points=256,  # PointNet: 0.22 s a step at 512 points, 0.07 s at 256 (performance.md)
         n_obs_steps=2,
         horizon=16,  # the paper's 8 / 4 reached no more here (docs/results.md)
         n_action_steps=8,
@@ -187,7 +187,7 @@ PRESETS: dict[str, dict] = {
         steps_per_epoch=200,
         lr=1e-3,  # mean loss of the last 200 of 2,400 steps: 0.017 at 3e-4, 0.011 at 1e-3
         warmup_steps=100,
-        precision="auto",  # bf16 on a CPU with AMX: 438 ms a step against 525 ms in fp32
+        precision="auto",  # bf16 on a CPU with AMX: 434 ms a step against 598 ms in fp32
         # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
         # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100 (bench/bench_chunks.py)
         sampler="ddpm",
@@ -195,7 +195,7 @@ PRESETS: dict[str, dict] = {
         log_every=25,
         checkpoint_every=1000,
         eval_trials=20,
-        eval_envs=20,  # one lockstep batch per row: 33 s a row against 75 s with 10 envs
+        eval_envs=20,  # one lockstep batch per row: 38 s a row against 75 s with 10 envs
         gen_workers=2,
     ),
     # The whole pipeline in about a minute: nothing learns, everything runs.

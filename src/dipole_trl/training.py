@@ -177,7 +177,7 @@ def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | 
     if precision == "auto":
         if device.type == "cuda":
             fast = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-        else:  # torch has no public query for AMX; this private one exists since 2.3
+        else:  # torch has no public query for AMX; without this private one, fp32
             fast = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
         precision = "bf16" if fast else "fp32"
     return torch.bfloat16 if precision == "bf16" else None
