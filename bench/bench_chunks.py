@@ -22,7 +22,7 @@ import torch
 from tensordict import TensorDict
 
 from dipole_trl import keys
-from dipole_trl.checkpoint import build_policy, load_checkpoint
+from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer
 
 
@@ -57,29 +57,15 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    state = load_checkpoint(args.checkpoint)
-    weights = (
-        state["model"]
-        if args.raw
-        else {k[len("module.") :]: v for k, v in state["ema"].items() if k.startswith("module.")}
-    )
+    policy = load_policy(args.checkpoint, ema=not args.raw)
     buffer = DemonstrationBuffer(args.data, horizon=1)
     print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
     print("| sampler | steps | windows | mean miss (cm) | median (cm) |")
     print("|---|---:|---:|---:|---:|")
     for item in args.samplers:
         sampler, steps = item.split(":")
-        spec = {
-            **state["policy"],
-            "overrides": {
-                **state["policy"]["overrides"],
-                "sampler": sampler,
-                "num_inference_steps": int(steps),
-            },
-        }
-        policy = build_policy(spec)
-        policy.load_state_dict(weights)
-        errors = chunk_errors(policy.eval(), buffer, args.episodes)
+        policy.sampler, policy.num_inference_steps = sampler, int(steps)
+        errors = chunk_errors(policy, buffer, args.episodes)
         print(
             f"| {sampler} | {steps} | {len(errors)} | {100 * statistics.mean(errors):.1f} "
             f"| {100 * statistics.median(errors):.1f} |"

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDict
 
 from dipole_trl import keys
-from dipole_trl.checkpoint import build_policy, load_checkpoint
+from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer, read_metadata
 from dipole_trl.envs import make_env
 
@@ -83,15 +83,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    state = load_checkpoint(args.checkpoint)
-    weights = (
-        state["model"]
-        if args.raw
-        else {k[len("module.") :]: v for k, v in state["ema"].items() if k.startswith("module.")}
-    )
-    policy = build_policy(state["policy"])
-    policy.load_state_dict(weights)
-    policy.eval()
+    policy = load_policy(args.checkpoint, ema=not args.raw)
     meta = read_metadata(args.data)
     info = meta["info"]
     buffer = DemonstrationBuffer(args.data, horizon=1)
