@@ -29,7 +29,8 @@ PRESETS = {
     "paper": dict(image_size=256, num_points=4096),
     # A CPU-sized preset: smaller images, points and U-Net, same architecture otherwise.
     "small": dict(image_size=96, num_points=1024, down_dims=(64, 128, 256)),
-    # The recipe's quick preset (recipes/offline_dipole.py).
+    # The recipe's quick preset (recipes/offline_dipole.py) with To 2, as measured in
+    # docs/performance.md; the preset itself now observes one step (To 1).
     "quick": dict(
         image_size=64,
         num_points=256,

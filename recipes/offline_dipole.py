@@ -109,6 +109,11 @@ class Config:
     """U-Net channels per level."""
     dropout_p: float = 0.2
     """Modality dropout probability (ignored by single-modality models)."""
+    dropout_granularity: str = "step"
+    """Modality dropout draws: step (one pair per batch, paper Algorithm 1) or sample (one
+    pair per batch element)."""
+    dropout_keep_one: bool = False
+    """Never mask both modalities of a draw (the paper's Eq. 2 allows it, with probability p**2)."""
     sampler: str = "ddpm"
     """Evaluation sampler: ddpm (paper) or ddim."""
     num_inference_steps: int = 100
@@ -122,6 +127,8 @@ class Config:
     """Optimization steps per epoch."""
     lr: float = 1e-4
     """AdamW learning rate."""
+    rgb_lr: float = 0.0
+    """AdamW learning rate of the RGB encoder (0: --lr, as in the paper)."""
     betas: tuple[float, ...] = (0.95, 0.999)
     """AdamW betas."""
     weight_decay: float = 1e-6
@@ -178,12 +185,16 @@ PRESETS: dict[str, dict] = {
     "quick": dict(
         image_size=64,
         num_points=256,  # PointNet: 0.22 s a step at 512 points, 0.07 s at 256 (performance.md)
-        n_obs_steps=2,
+        # One observation step halves the encoders' cost (0.36 s a step against 0.47 s), so
+        # 3,600 steps fit: 11 / 20 IID against 8 / 20 for To 2 and 2,400 steps (results.md)
+        n_obs_steps=1,
         horizon=16,  # the paper's 8 / 4 reached no more here (docs/results.md)
         n_action_steps=8,
         down_dims=(64, 128, 256),
+        # one dropout draw per sample: 8 / 20 IID against 3 / 20 per batch (docs/results.md)
+        dropout_granularity="sample",
         batch_size=32,
-        num_epochs=12,
+        num_epochs=18,
         steps_per_epoch=200,
         lr=1e-3,  # mean loss of the last 200 of 2,400 steps: 0.017 at 3e-4, 0.011 at 1e-3
         warmup_steps=100,
@@ -255,6 +266,9 @@ def parse_config(argv: list[str] | None = None) -> Config:
         values[name] = value
     if values.get("precision", Config.precision) not in PRECISIONS:
         parser.error(f"--precision: got {values['precision']!r}, expected one of {PRECISIONS}")
+    granularity = values.get("dropout_granularity", Config.dropout_granularity)
+    if granularity not in ("step", "sample"):
+        parser.error(f"--dropout-granularity: got {granularity!r}, expected 'step' or 'sample'")
     return Config(**values)
 
 
@@ -376,6 +390,8 @@ def main(cfg: Config) -> dict | None:
         n_action_steps=cfg.n_action_steps,
         down_dims=cfg.down_dims,
         dropout_p=cfg.dropout_p,
+        dropout_granularity=cfg.dropout_granularity,
+        keep_one_modality=cfg.dropout_keep_one,
         sampler=cfg.sampler,
         num_inference_steps=cfg.num_inference_steps,
     )
@@ -386,7 +402,13 @@ def main(cfg: Config) -> dict | None:
     # ------------------------------------------------------------------ loss, optimizer, EMA
     loss_module = DiffusionLoss(policy)
     optimizer = make_optimizer(
-        policy, lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay
+        policy,
+        lr=cfg.lr,
+        betas=tuple(cfg.betas),
+        weight_decay=cfg.weight_decay,
+        module_lr={"obs_encoder.rgb_encoder": cfg.rgb_lr}
+        if cfg.rgb_lr > 0 and policy.obs_encoder.uses_rgb
+        else None,
     )
     scheduler = make_lr_scheduler(
         optimizer, num_training_steps=cfg.total_steps, num_warmup_steps=cfg.warmup_steps

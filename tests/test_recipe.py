@@ -172,6 +172,10 @@ def test_bad_flags_are_named():
         proc.returncode != 0
         and "--preset: got 'fast', expected one of ['paper', 'quick', 'smoke']" in proc.stderr
     )
+    proc = _run(RECIPE, "--dropout-granularity", "batch", check=False)
+    assert proc.returncode != 0 and (
+        "--dropout-granularity: got 'batch', expected 'step' or 'sample'" in proc.stderr
+    )
 
 
 def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
@@ -194,3 +198,35 @@ def test_bf16_training_runs_and_is_recorded(uninterrupted, data_dir, tmp_path):
     assert all(abs(losses[s] - reference[s]) < 0.1 * reference[s] for s in range(1, 4))
     proc = _smoke(tmp_path / "bad", data_dir, "--skip-eval", "--precision", "fp16", check=False)
     assert proc.returncode != 0 and "precision: got 'fp16', expected one of" in proc.stderr
+
+
+def test_dropout_granularity_and_rgb_lr_reach_the_run(data_dir, tmp_path):
+    from dipole_trl.checkpoint import build_policy, load_checkpoint
+
+    out = tmp_path / "flags"
+    _smoke(
+        out,
+        data_dir,
+        "--skip-eval",
+        "--num-epochs",
+        "1",
+        "--dropout-granularity",
+        "sample",
+        "--dropout-keep-one",
+        "--rgb-lr",
+        "3e-5",
+        "--lr",
+        "3e-4",
+    )
+    state = load_checkpoint(out / "checkpoint.pt")
+    overrides = state["policy"]["overrides"]
+    assert overrides["dropout_granularity"] == "sample" and overrides["keep_one_modality"]
+    groups = state["optimizer"]["param_groups"]
+    assert [g["initial_lr"] for g in groups] == [3e-4, 3e-5]
+    # the second group holds exactly the RGB encoder's parameters
+    policy = build_policy(state["policy"])
+    rgb = len(list(policy.obs_encoder.rgb_encoder.parameters()))
+    assert (
+        len(groups[1]["params"]) == rgb
+        and len(groups[0]["params"]) == len(list(policy.parameters())) - rgb
+    )

@@ -69,6 +69,24 @@ def test_cosine_schedule_with_warmup():
     )
 
 
+def test_module_lr_gives_the_rgb_encoder_its_own_scheduled_group():
+    policy = make_small_policy("dipole")
+    opt = make_optimizer(policy, lr=1e-3, module_lr={"obs_encoder.rgb_encoder": 1e-4})
+    rgb = {id(p) for p in policy.obs_encoder.rgb_encoder.parameters()}
+    main, slow = opt.param_groups
+    assert (main["lr"], slow["lr"]) == (1e-3, 1e-4)
+    assert {id(p) for p in slow["params"]} == rgb
+    assert not rgb & {id(p) for p in main["params"]}
+    assert len(main["params"]) + len(slow["params"]) == len(list(policy.parameters()))
+    sched = make_lr_scheduler(opt, num_training_steps=100, num_warmup_steps=10)
+    for _ in range(5):
+        opt.step()
+        sched.step()
+    assert main["lr"] == pytest.approx(5e-4) and slow["lr"] == pytest.approx(5e-5)
+    with pytest.raises(ValueError, match=r"module_lr names \['obs_encoder.rgb'\]"):
+        make_optimizer(policy, module_lr={"obs_encoder.rgb": 1e-4})
+
+
 def test_autocast_dtype_resolves_precision(monkeypatch):
     from dipole_trl.training import autocast_dtype
 

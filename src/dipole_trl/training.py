@@ -95,13 +95,38 @@ def make_optimizer(
     lr: float = 1e-4,
     betas: tuple[float, float] = (0.95, 0.999),
     weight_decay: float = 1e-6,
+    module_lr: dict[str, float] | None = None,
 ) -> torch.optim.AdamW:
-    """AdamW over all trainable parameters with the paper's settings."""
+    """AdamW over all trainable parameters with the paper's settings.
+
+    Keyword Args:
+        lr, betas, weight_decay: AdamW's (paper: 1e-4, (0.95, 0.999), 1e-6).
+        module_lr: a learning rate per submodule, by its name in ``model``
+            (``{"obs_encoder.rgb_encoder": 1e-4}``); one parameter group each, the rest
+            at ``lr``. A schedule scales every group by the same factor.
+
+    Examples:
+        >>> import torch
+        >>> net = torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.Linear(2, 2))
+        >>> opt = make_optimizer(net, lr=1e-3, module_lr={"1": 1e-4})
+        >>> [(len(g["params"]), g["lr"]) for g in opt.param_groups]
+        [(2, 0.001), (2, 0.0001)]
+    """
+    module_lr = dict(module_lr or {})
+    names = dict(model.named_modules())
+    unknown = sorted(set(module_lr) - set(names))
+    if unknown:
+        raise ValueError(
+            f"make_optimizer: module_lr names {unknown} are not submodules of the model"
+        )
+    special = {id(p): name for name in module_lr for p in names[name].parameters()}
+    groups = [{"params": [], "lr": lr}] + [{"params": [], "lr": module_lr[n]} for n in module_lr]
+    index = {name: i + 1 for i, name in enumerate(module_lr)}
+    for p in model.parameters():
+        if p.requires_grad:
+            groups[index[special[id(p)]] if id(p) in special else 0]["params"].append(p)
     return torch.optim.AdamW(
-        [p for p in model.parameters() if p.requires_grad],
-        lr=lr,
-        betas=betas,
-        weight_decay=weight_decay,
+        [g for g in groups if g["params"]], lr=lr, betas=betas, weight_decay=weight_decay
     )
 
 
