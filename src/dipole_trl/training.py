@@ -119,12 +119,11 @@ def make_optimizer(
         raise ValueError(
             f"make_optimizer: module_lr names {unknown} are not submodules of the model"
         )
-    special = {id(p): name for name in module_lr for p in names[name].parameters()}
-    groups = [{"params": [], "lr": lr}] + [{"params": [], "lr": module_lr[n]} for n in module_lr]
-    index = {name: i + 1 for i, name in enumerate(module_lr)}
+    groups = [{"params": [], "lr": lr}] + [{"params": [], "lr": v} for v in module_lr.values()]
+    group_of = {id(p): i + 1 for i, n in enumerate(module_lr) for p in names[n].parameters()}
     for p in model.parameters():
         if p.requires_grad:
-            groups[index[special[id(p)]] if id(p) in special else 0]["params"].append(p)
+            groups[group_of.get(id(p), 0)]["params"].append(p)
     return torch.optim.AdamW(
         [g for g in groups if g["params"]], lr=lr, betas=betas, weight_decay=weight_decay
     )
