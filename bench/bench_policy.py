@@ -234,7 +234,11 @@ def compare_step(name: str, repeats: int) -> None:
     precision = run_fields.get("precision", Config.precision)
     lr = run_fields.get("lr", Config.lr)
     amp = autocast_dtype(precision, "cpu")
-    fields = {k: v for k, v in policy_fields.items() if k not in ("vit_config", "spunet_config", "voxel_size")}
+    fields = {
+        k: v
+        for k, v in policy_fields.items()
+        if k not in ("vit_config", "spunet_config", "voxel_size")
+    }
     steps, policies = {}, {}
     for optimized in (False, True):
         torch.manual_seed(42)
@@ -246,8 +250,10 @@ def compare_step(name: str, repeats: int) -> None:
         )
         policies[optimized] = policy
     print(f"\n### training step of the recipe's `{name}` preset\n")
-    print(f"policy fields {fields}; batch {batch_size}, precision {precision} -> "
-          f"{'bf16 autocast' if amp is not None else 'fp32'}\n")
+    print(
+        f"policy fields {fields}; batch {batch_size}, precision {precision} -> "
+        f"{'bf16 autocast' if amp is not None else 'fp32'}\n"
+    )
     for optimized in (False, True):  # warm-up
         steps[optimized]()
     times = {False: [], True: []}
@@ -260,8 +266,10 @@ def compare_step(name: str, repeats: int) -> None:
     print("| step | median | 10th-90th percentile |\n|---|---:|---:|")
     for label, key in (("plain (NCHW, AdamW loop)", False), ("optimized (library default)", True)):
         q = statistics.quantiles(times[key], n=10)
-        print(f"| {label} | {statistics.median(times[key]) * 1e3:,.1f} ms | "
-              f"{q[0] * 1e3:,.0f}-{q[-1] * 1e3:,.0f} ms |")
+        print(
+            f"| {label} | {statistics.median(times[key]) * 1e3:,.1f} ms | "
+            f"{q[0] * 1e3:,.0f}-{q[-1] * 1e3:,.0f} ms |"
+        )
     print(f"\nspeed-up (plain / optimized, medians): {plain / fast:.2f}x")
 
 

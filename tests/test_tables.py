@@ -361,7 +361,9 @@ def test_reads_what_the_evaluation_suite_writes(tmp_path):
 def test_metaworld_table_is_iid_at_l0_beside_dp3s_published_numbers(tmp_path):
     # (iid, ood) successes of 50: the table reads only the IID rows (DP3's protocol)
     _write(tmp_path, "pc_dp3", "metaworld/box-close", "L0", (10, 40), blind=(5, 45))
-    _write(tmp_path, "dipole", "metaworld/box-close", "L0", (20, 0), untrained=(2, 0), blind=(5, 45))
+    _write(
+        tmp_path, "dipole", "metaworld/box-close", "L0", (20, 0), untrained=(2, 0), blind=(5, 45)
+    )
     _write(tmp_path, "dipole", "metaworld/not-in-dp3", "L0", (1, 0))
     cells, _ = load_results(tmp_path)
     tables = build_tables(cells)

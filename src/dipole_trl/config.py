@@ -140,6 +140,10 @@ class PolicyConfig:
     # -- encoders
     rgb_in_channels: int | None = None
     """Model-dependent: input channels of the ResNet-18 (3)."""
+    crop_size: int | None = None
+    """Model-dependent (models with an image): Diffusion Policy's augmentation, a random
+    ``crop_size`` square of each frame in training and the centred one at inference
+    (``modules/crop.py``); 0, the default: no crop (the paper is silent on augmentation)."""
     point_feature_dim: int | None = None
     """Model-dependent: PointNet output (128; DP3's 64 for ``pc_dp3``)."""
     proprio_feature_dim: int = 64
@@ -346,6 +350,7 @@ class PolicyConfig:
         no_dropout = self.model == "dipole_no_dropout"
         baseline = spec.get("encoder")
         resolve("rgb_in_channels", spec["rgb"] and not spec.get("depth", False), 3)
+        resolve("crop_size", spec["rgb"], 0)
         resolve("max_depth", spec.get("depth", False), 3.0)
         resolve("vit_config", baseline in ("vit", "multimae"), "base")
         resolve("spunet_config", baseline == "spunet", "ponderv2")
@@ -392,6 +397,12 @@ class PolicyConfig:
         for name in ("rgb_in_channels", "point_feature_dim", "fusion_dim", "num_heads"):
             value = getattr(self, name)
             need(value is None or (isinstance(value, int) and value >= 1), name, "an integer >= 1")
+        need(
+            self.crop_size is None
+            or (isinstance(self.crop_size, int) and 0 <= self.crop_size <= self.image_size),
+            "crop_size",
+            f"0 (no crop) or an integer in [1, image_size={self.image_size}]",
+        )
         need(self.sampler in get_args(SamplerName), "sampler", f"one of {get_args(SamplerName)}")
         need(
             self.dropout_granularity in (None, *get_args(Granularity)),

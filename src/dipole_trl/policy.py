@@ -37,6 +37,7 @@ from dipole_trl.config import MODEL_NAMES, ModelName, PolicyConfig
 from dipole_trl.keys import ACTION_KEY, validate_entry
 from dipole_trl.modules.baselines import build_observation_encoder
 from dipole_trl.modules.condition import MaskedModality, ObservationEncoder
+from dipole_trl.modules.crop import ImageCrop
 from dipole_trl.modules.diffusion import NoiseScheduler, SamplerName
 from dipole_trl.modules.encoders import PointNetEncoder, ProprioEncoder, ResNet18Encoder
 from dipole_trl.modules.fusion import ConcatFusion, ModalityDropout, SharedLatentCrossAttention
@@ -93,6 +94,8 @@ class DiffusionPolicy(TensorDictModuleBase):
         self.action_normalizer = MinMaxNormalizer(config.action_dim)
         self.proprio_normalizer = MinMaxNormalizer(config.proprio_dim)
         self.point_normalizer = MinMaxNormalizer(3)
+        # Diffusion Policy's crop (random in train mode, centred in eval), before the encoder
+        self.image_crop = ImageCrop(config.crop_size) if config.crop_size else None
         if (obs_encoder.uses_rgb, obs_encoder.uses_points) != (config.uses_rgb, config.uses_points):
             raise ValueError(
                 f"the encoders (rgb {obs_encoder.uses_rgb}, points {obs_encoder.uses_points}) "
@@ -269,10 +272,14 @@ class DiffusionPolicy(TensorDictModuleBase):
         self.validate(tensordict)
         rgb = points = depth = None
         if self.obs_encoder.uses_rgb:
-            # uint8 [0, 255] -> [-1, 1], Diffusion Policy's image normalization.
-            rgb = tensordict.get(self.rgb_key).to(torch.float32) * (2.0 / 255.0) - 1.0
+            rgb = tensordict.get(self.rgb_key)
         if self.obs_encoder.uses_depth:
             depth = tensordict.get(self.depth_key)  # metres; the encoder normalizes it
+        if self.image_crop is not None:
+            rgb, depth = self.image_crop(rgb, depth)  # uint8 frames and metres, one window
+        if rgb is not None:
+            # uint8 [0, 255] -> [-1, 1], Diffusion Policy's image normalization.
+            rgb = rgb.to(torch.float32) * (2.0 / 255.0) - 1.0
         if self.obs_encoder.uses_points:
             points = tensordict.get(self.point_cloud_key).to(torch.float32)
             if not getattr(self.obs_encoder.point_encoder, "metric_input", False):
@@ -476,7 +483,7 @@ def _build(cfg: PolicyConfig) -> DiffusionPolicy:
         obs_encoder = build_observation_encoder(
             cfg.model,
             proprio_dim=cfg.proprio_dim,
-            image_size=cfg.image_size,
+            image_size=cfg.crop_size or cfg.image_size,  # what the encoder sees
             proprio_feature_dim=cfg.proprio_feature_dim,
             max_depth=cfg.max_depth or 3.0,
             vit_config=cfg.vit_config or "base",

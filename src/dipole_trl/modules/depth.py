@@ -19,9 +19,10 @@ scenes (measured: 0.70 - 2.86 m on ``close_box`` L1 at 32 px, the far wall inclu
 
 Resizing: depth must be resized with the image by nearest-neighbour sampling (never
 averaged across an object's edge), e.g. :class:`dipole_trl.transforms.ImageResize` with
-``interpolation="nearest"`` on the depth key. Normalize after resizing. (A random crop
-must use the RGB's window for the depth too; :class:`~dipole_trl.transforms.RandomCrop`
-draws a window per key today, so it cannot crop an RGB-D pair yet.)
+``interpolation="nearest"`` on the depth key. Normalize after resizing. A random crop
+must use the RGB's window for the depth too: the policy's ``crop_size``
+(:class:`~dipole_trl.modules.crop.ImageCrop`) does; :class:`~dipole_trl.transforms.RandomCrop`
+draws a window per key.
 """
 
 from __future__ import annotations

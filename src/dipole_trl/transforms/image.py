@@ -18,6 +18,7 @@ from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
 from dipole_trl.keys import RGB_KEY
+from dipole_trl.modules.crop import crop_at, crop_windows
 
 __all__ = ["ImageResize", "RandomCrop", "resize_intrinsics"]
 
@@ -262,20 +263,17 @@ class RandomCrop(_ImageTransform):
                 f"RandomCrop: got images of {h} x {w}, expected at least {self.height} x {self.width}"
             )
         x, lead = _as_images(image, self.channel_dim)
-        n = x.shape[0]
-        if self.training:
-            g = self._get_generator()
-            top = torch.randint(0, h - self.height + 1, (n,), generator=g)
-            left = torch.randint(0, w - self.width + 1, (n,), generator=g)
-        else:
-            top = torch.full((n,), (h - self.height) // 2)
-            left = torch.full((n,), (w - self.width) // 2)
-        top, left = top.to(x.device), left.to(x.device)
-        rows = (top[:, None] + torch.arange(self.height, device=x.device))[:, :, None]
-        cols = (left[:, None] + torch.arange(self.width, device=x.device))[:, None, :]
-        out = x[torch.arange(n, device=x.device)[:, None, None], :, rows, cols]  # [n, h, w, C]
-        out = out.permute(0, 3, 1, 2)
-        return out.reshape(*lead, *out.shape[1 if self.channel_dim else 2 :]).contiguous()
+        crop = (self.height, self.width)
+        top, left = crop_windows(
+            x.shape[0],
+            (h, w),
+            crop,
+            random=self.training,
+            generator=self._get_generator(),
+            device=x.device,
+        )
+        out = crop_at(x, top, left, crop)
+        return out.reshape(*lead, *out.shape[1 if self.channel_dim else 2 :])
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
