@@ -169,3 +169,14 @@ def test_results_file_round_trips_and_refuses_other_formats(tmp_path):
     (tmp_path / "bad.json").write_text('{"format": "other", "version": 1}')
     with pytest.raises(ValueError, match="format 'other'"):
         read_results(tmp_path / "bad.json")
+
+
+def test_results_carry_the_benchmark_version_of_their_suite(tmp_path, monkeypatch):
+    from dipole_trl.envs.metaworld.sim import MetaWorldSim
+    from dipole_trl.envs.tabletop import BENCHMARK_VERSION
+
+    monkeypatch.setattr(MetaWorldSim, "BENCHMARK_VERSION", BENCHMARK_VERSION + 5)
+    mw = write_results(tmp_path / "mw.json", [], task="metaworld/box-close")
+    table = write_results(tmp_path / "tt.json", [], task="close_box")
+    assert read_results(mw)["benchmark_version"] == BENCHMARK_VERSION + 5
+    assert read_results(table)["benchmark_version"] == BENCHMARK_VERSION

@@ -46,6 +46,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from dipole_trl.data.metadata import write_json_atomic
+from dipole_trl.envs.make import benchmark_version_of
 from dipole_trl.envs.observation import EXPERT_ACTION_KEY
 from dipole_trl.envs.tabletop import BENCHMARK_VERSION
 from dipole_trl.evaluation.blind import blind_replay
@@ -266,11 +267,13 @@ def run_suite(
 
 def write_results(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], **run: Any) -> Path:
     """Writes ``results.json``: the run's description (``run``: model, task, level, seed,
-    preset, config, train summary, ...) and its ``rows``, atomically."""
+    preset, config, train summary, ...) and its ``rows``, atomically. The benchmark
+    version is that of ``run["task"]``'s suite (the tabletop's without a known task)."""
+    version = benchmark_version_of(str(run.get("task", "")))
     payload = {
         "format": RESULTS_FORMAT,
         "version": RESULTS_VERSION,
-        "benchmark_version": BENCHMARK_VERSION,
+        "benchmark_version": BENCHMARK_VERSION if version is None else version,
         **run,
         "rows": list(rows),
     }
