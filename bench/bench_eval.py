@@ -32,22 +32,13 @@ import time
 from datetime import datetime, timezone
 
 import torch
+from _presets import preset_policy_fields
 
 from dipole_trl import make_policy
 from dipole_trl.checkpoint import load_policy
 from dipole_trl.evaluation import evaluate
 
 MODES = ("collector-latched", "collector-early", "lockstep-latched", "lockstep-early")
-QUICK_PRESET = dict(
-    image_size=64,
-    num_points=256,
-    n_obs_steps=1,
-    horizon=16,
-    n_action_steps=8,
-    down_dims=(64, 128, 256),
-    sampler="ddpm",
-    num_inference_steps=100,
-)
 
 
 def run_mode(mode, policy, *, num_trials, num_envs, seed):
@@ -95,7 +86,7 @@ def main() -> None:
         source = args.checkpoint
     else:
         torch.manual_seed(0)
-        policy = make_policy("dipole", action_dim=9, proprio_dim=9, **QUICK_PRESET)
+        policy = make_policy("dipole", action_dim=9, proprio_dim=9, **preset_policy_fields("quick"))
         source = "untrained quick-preset policy"
     trials = args.trials or (8 if args.quick else 20)
     envs = args.envs or (4 if args.quick else 20)

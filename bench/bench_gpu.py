@@ -34,6 +34,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -42,6 +43,9 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+
+sys.path.insert(0, str(Path(__file__).parent))  # bench/_presets.py, also when imported by path
+from _presets import preset_policy_fields  # noqa: E402
 
 from dipole_trl import DiffusionLoss, keys, make_optimizer, make_policy
 from dipole_trl.data import DemonstrationBuffer, DemonstrationWriter
@@ -59,15 +63,7 @@ REQUIRED_ROWS = (
     "quick preset, 200 training steps",
 )
 PAPER = dict()  # PolicyConfig's defaults are the paper's Table S1
-QUICK = dict(
-    image_size=64,
-    num_points=256,
-    n_obs_steps=1,
-    horizon=16,
-    n_action_steps=8,
-    down_dims=(64, 128, 256),
-    dropout_granularity="sample",
-)
+QUICK = preset_policy_fields("quick")  # the recipe's own, read from the recipe
 TINY = dict(image_size=32, num_points=64, down_dims=(16, 32, 64))
 
 

@@ -18,14 +18,12 @@ Timings are medians over ``--repeats`` runs after one warm-up run.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
+from _presets import preset_policy_fields, recipe_preset
 from tensordict import TensorDict
 
 from dipole_trl import EMA, DiffusionLoss, keys, make_lr_scheduler, make_optimizer, make_policy
@@ -190,16 +188,6 @@ def bench_preset(
         print(f"| {label} | {seconds * 1e3:,.1f} ms |")
 
 
-def recipe_preset(name: str):
-    """The recipe's ``PRESETS[name]`` and its ``Config`` class, read from the recipe file."""
-    path = Path(__file__).resolve().parents[1] / "recipes" / "offline_dipole.py"
-    spec = importlib.util.spec_from_file_location("offline_dipole", path)
-    recipe = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = recipe  # dataclasses look their module up there
-    spec.loader.exec_module(recipe)
-    return recipe.PRESETS[name], recipe.Config
-
-
 def make_training_step(policy, batch, *, optimized: bool, amp, lr: float, steps: int):
     """The recipe's training step: forward (autocast), backward, AdamW, schedule, EMA.
 
@@ -234,11 +222,7 @@ def compare_step(name: str, repeats: int) -> None:
     precision = run_fields.get("precision", Config.precision)
     lr = run_fields.get("lr", Config.lr)
     amp = autocast_dtype(precision, "cpu")
-    fields = {
-        k: v
-        for k, v in policy_fields.items()
-        if k not in ("vit_config", "spunet_config", "voxel_size")
-    }
+    fields = preset_policy_fields(name, "dipole")
     steps, policies = {}, {}
     for optimized in (False, True):
         torch.manual_seed(42)
