@@ -184,6 +184,8 @@ PRESETS: dict[str, tuple[dict, dict]] = {
             # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100 (bench_chunks.py)
             sampler="ddpm",
             num_inference_steps=100,
+            # no random crop: 56 px crops gave 66 / 100 IID, 58 OOD against 74 / 46 (results.md)
+            crop_size=0,
             vit_config="cpu",  # the RGB-D ViT / MultiMAE baselines at a CPU size
             spunet_config="cpu",
             voxel_size=0.01,  # 256 points leave 5 mm voxels without neighbours (policy.md)
