@@ -193,7 +193,7 @@ PRESETS: dict[str, tuple[dict, dict]] = {
         dict(
             batch_size=32,
             # 4,800 steps: the faster step (1.13x, performance.md) spent on steps; 91 / 100
-            # IID against 74 / 100 at 4,000 (results.md), in about 29 of the 30 minutes
+            # IID against 74 / 100 at 4,000 (results.md); about 30 min in all (estimated there)
             num_epochs=24,
             steps_per_epoch=200,
             lr=1e-3,  # mean loss of the last 200 of 2,400 steps: 0.017 at 3e-4, 0.011 at 1e-3
