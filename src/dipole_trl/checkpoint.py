@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import os
 import random
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dipole_trl.atomic import write_atomic
 from dipole_trl.config import PolicyConfig
 from dipole_trl.policy import DiffusionPolicy
 
@@ -133,21 +133,9 @@ def _list_to_tuple(x):
 
 
 def save_atomic(path: str | os.PathLike, obj: Any) -> Path:
-    """``torch.save(obj)`` to a temporary file in ``path``'s directory, flushed, then renamed
-    over ``path``: a crash leaves the old file or the new one, never a partial one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """``torch.save(obj)`` through :func:`dipole_trl.atomic.write_atomic`: a crash leaves the
+    old file or the new one, never a partial one."""
+    return write_atomic(path, lambda f: torch.save(obj, f))
 
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> Path:

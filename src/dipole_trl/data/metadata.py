@@ -35,11 +35,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from tensordict.utils import NestedKey
+
+from dipole_trl.atomic import write_json_atomic
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -67,30 +68,6 @@ def name_key(name: str) -> NestedKey:
     """Inverse of :func:`key_name`."""
     parts = tuple(name.split("."))
     return parts[0] if len(parts) == 1 else parts
-
-
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """Writes JSON to a temporary file beside ``path``, fsyncs it, then ``os.replace``-s it.
-
-    A reader sees the old file or the new one, never a partial one.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
 
 
 def check_benchmark_version(root: str | os.PathLike, meta: dict[str, Any]) -> None:

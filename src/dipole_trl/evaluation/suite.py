@@ -45,7 +45,7 @@ from typing import Any, Literal
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from dipole_trl.data.metadata import write_json_atomic
+from dipole_trl.atomic import write_json_atomic
 from dipole_trl.envs.make import benchmark_version_of
 from dipole_trl.envs.observation import EXPERT_ACTION_KEY
 from dipole_trl.envs.tabletop import BENCHMARK_VERSION

@@ -28,8 +28,7 @@ import math
 import sys
 from pathlib import Path
 
-from dipole_trl.data.metadata import write_json_atomic
-from dipole_trl.experiments.tables import _atomic_write
+from dipole_trl.atomic import write_json_atomic, write_text_atomic
 
 __all__ = ["PARTS", "read_grad_norms", "summarize", "collect", "to_markdown", "main"]
 
@@ -163,8 +162,8 @@ def main(argv: list[str] | None = None) -> None:
     if not cells:
         sys.stderr.write(f"{args.root}: no cell with logs/train/scalars/grad_norm/*.csv\n")
         raise SystemExit(2)
-    text = to_markdown(cells, args.tail).encode()
-    _atomic_write(Path(args.out), lambda f: f.write(text))
+    text = to_markdown(cells, args.tail)
+    write_text_atomic(args.out, text)
     if args.json:
         write_json_atomic(args.json, cells)
     sys.stdout.write(json.dumps({"out": args.out, "json": args.json, "cells": len(cells)}) + "\n")

@@ -61,8 +61,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from dipole_trl.atomic import write_json_atomic
 from dipole_trl.config import MODEL_NAMES
-from dipole_trl.data.metadata import write_json_atomic
 from dipole_trl.envs import LEVELS, task_class
 from dipole_trl.evaluation import read_results
 

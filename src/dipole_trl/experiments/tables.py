@@ -48,12 +48,12 @@ import logging
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dipole_trl.atomic import write_atomic, write_text_atomic
 from dipole_trl.experiments.paper import (
     DP3_METAWORLD,
     PAPER_ABLATION,
@@ -744,23 +744,9 @@ def plot_tables(tables: Sequence[ResultTable], path: str | os.PathLike) -> Path:
         ax.legend(fontsize=7)
     fig.tight_layout()
     path = Path(path)
-    _atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))
     plt.close(fig)
     return path
-
-
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -795,7 +781,7 @@ def main(argv: list[str] | None = None) -> int:
         argv if argv is not None else sys.argv[1:]
     )
     text = render_markdown(tables, cells, skipped, command=command, plot=rel)
-    _atomic_write(out, lambda f: f.write(text.encode()))
+    write_text_atomic(out, text)
     sys.stdout.write(
         json.dumps(
             {"out": str(out), "plot": str(plot), "cells": len(cells), "skipped": len(skipped)}

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -46,6 +45,7 @@ from dipole_trl.data import load_demonstrations, read_metadata
 from dipole_trl.keys import DEPTH_KEY, RGB_KEY
 from dipole_trl.modules.depth import DEFAULT_MAX_DEPTH, normalize_depth
 from dipole_trl.modules.multimae import MultiMAEEncoder, MultiMAEPretrainer
+from dipole_trl.training import make_lr_scheduler
 
 __all__ = [
     "ENCODER_FORMAT",
@@ -113,14 +113,8 @@ def pretrain_multimae(
     optimizer = torch.optim.AdamW(
         model.parameters(), lr=lr, betas=(0.9, 0.95), weight_decay=weight_decay
     )
-    warmup = max(1, steps // 20)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer,
-        lambda k: (
-            (k + 1) / warmup
-            if k < warmup
-            else 0.5 * (1 + math.cos(math.pi * (k - warmup) / max(1, steps - warmup)))
-        ),
+    scheduler = make_lr_scheduler(
+        optimizer, num_training_steps=steps, num_warmup_steps=max(1, steps // 20)
     )
     losses: list[float] = []
     start = time.monotonic()

@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -56,6 +55,7 @@ from dipole_trl.keys import (
 )
 from dipole_trl.modules.ponder import PonderV2Renderer, sample_rays
 from dipole_trl.modules.spunet import SPUNET_CONFIGS, SpUNetEncoder
+from dipole_trl.training import make_lr_scheduler
 
 __all__ = [
     "ENCODER_FORMAT",
@@ -135,14 +135,8 @@ def pretrain_ponderv2(
     params = [p for n, p in encoder.named_parameters() if not n.startswith("projection")]
     params += list(renderer.parameters())
     optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
-    warmup = max(1, steps // 20)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer,
-        lambda k: (
-            (k + 1) / warmup
-            if k < warmup
-            else 0.5 * (1 + math.cos(math.pi * (k - warmup) / max(1, steps - warmup)))
-        ),
+    scheduler = make_lr_scheduler(
+        optimizer, num_training_steps=steps, num_warmup_steps=max(1, steps // 20)
     )
     losses: list[float] = []
     depth_errors: list[float] = []
