@@ -383,3 +383,29 @@ def test_metaworld_table_is_iid_at_l0_beside_dp3s_published_numbers(tmp_path):
     # the paper's (RoboVerse) average is over its own tasks: not shown beside MetaWorld ones
     cross = tables[0]
     assert cross.rows[-1][0] == "mean over tasks" and cross.rows[-1][-1] == "—"
+
+
+def test_a_preset_with_other_flags_is_another_setting(grid):
+    # a pick cell run as "quick" at 96 px is refused beside 64 px cells, naming the field
+    for path in sorted(grid.rglob("results.json")):
+        data = json.loads(path.read_text())
+        data["config"] = {"num_epochs": 24, "policy": {"image_size": 64, "num_points": 256}}
+        path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    build_tables(cells)  # one setting: fine
+    path = _write(grid, "dipole", "stack_cube", "L1", (1, 1))
+    data = json.loads(path.read_text())
+    data["config"] = {"num_epochs": 48, "policy": {"image_size": 96, "num_points": 256}}
+    path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    with pytest.raises(ValueError, match=r"config\.num_epochs.*24.*48"):
+        build_tables(cells)
+    data["config"]["num_epochs"] = 24
+    path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    with pytest.raises(ValueError, match=r"config\.policy\.image_size.*64.*96"):
+        build_tables(cells)
+    data["config"] = "not an object"
+    path.write_text(json.dumps(data))
+    cells, skipped = load_results(grid)
+    assert [p for p, _ in skipped] == [path] and "config" in skipped[0][1]

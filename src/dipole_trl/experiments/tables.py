@@ -36,7 +36,8 @@ the paper's average only beside its own tasks.
 
 Bad input: a file that is not valid JSON or breaks the schema is reported (stderr and
 the "skipped" list of the output) and skipped; the grid re-runs that cell. Cells of
-different ``benchmark_version`` or ``preset`` are never mixed: the command refuses,
+different ``benchmark_version``, ``preset`` or training setting (:data:`SETTING_FIELDS`
+of the file's ``config``, where it has one) are never mixed: the command refuses,
 naming the field, its values and a file of each. Two files for the same cell are refused.
 """
 
@@ -90,6 +91,21 @@ Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 SPLITS = ("iid", "ood")
 POLICIES = ("trained", "untrained", "blind", "expert")  # expert rows are read, not tabulated
 MASKED = (None, "none", "rgb", "point_cloud", "both")  # "none" is read as None
+#: The training setting every cell of one table shares, beyond the preset's name: the
+#: recipe's ``config`` fields (``policy.`` ones from its policy config). A preset run with
+#: ``--image-size 96`` is another setting, even though its ``preset`` still reads "quick".
+SETTING_FIELDS = (
+    "num_demos",
+    "batch_size",
+    "num_epochs",
+    "steps_per_epoch",
+    "lr",
+    "policy.image_size",
+    "policy.num_points",
+    "policy.n_obs_steps",
+    "policy.horizon",
+    "policy.n_action_steps",
+)
 MODEL_ORDER = (
     "dipole",
     "rgb_resnet18",
@@ -199,6 +215,8 @@ class Cell:
     seed: int
     pretrained: str | None
     rows: tuple[Row, ...] = field(repr=False)
+    #: ``{field: value}`` of :data:`SETTING_FIELDS` from the file's ``config`` (empty without one)
+    setting: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def label(self) -> str:
@@ -281,7 +299,24 @@ def _parse(path: Path) -> Cell:
                 f"{at}: success_rate is {rate}, but successes / trials = {s}/{n} = {s / n:.6f}"
             )
         rows.append(Row(split, variant, None if masked == "none" else masked, policy, s, n))
-    return Cell(path=path, rows=tuple(rows), **head)
+    return Cell(path=path, rows=tuple(rows), setting=_setting(data.get("config"), where), **head)
+
+
+def _setting(config: Any, where: str) -> dict[str, Any]:
+    if config is None:
+        return {}
+    if not isinstance(config, dict):
+        raise ResultsError(
+            f"{where}: field 'config' is {type(config).__name__}, expected an object"
+        )
+    out = {}
+    for name in SETTING_FIELDS:
+        value: Any = config
+        for part in name.split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        if value is not None:
+            out[name] = value
+    return out
 
 
 def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, str]]]:
@@ -313,13 +348,22 @@ def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, 
 
 
 def check_consistent(cells: Sequence[Cell]) -> None:
-    """Refuses cells of different ``benchmark_version`` or ``preset`` (names the field)."""
-    for name in ("benchmark_version", "preset"):
-        values: dict[Any, Path] = {}
+    """Refuses cells of different ``benchmark_version``, ``preset`` or training setting
+    (:data:`SETTING_FIELDS`, for the cells whose file records it); names the field."""
+    unrecorded = object()
+    fields = [(name, lambda c, n=name: getattr(c, n)) for name in ("benchmark_version", "preset")]
+    fields += [
+        (f"config.{name}", lambda c, n=name: c.setting.get(n, unrecorded))
+        for name in SETTING_FIELDS
+    ]
+    for name, get in fields:
+        values: dict[str, tuple[Any, Path]] = {}  # JSON spelling (lists hash) -> (value, a file)
         for cell in cells:
-            values.setdefault(getattr(cell, name), cell.path)
+            value = get(cell)
+            if value is not unrecorded:
+                values.setdefault(json.dumps(value), (value, cell.path))
         if len(values) > 1:
-            listing = "; ".join(f"{v!r} in {p}" for v, p in values.items())
+            listing = "; ".join(f"{v!r} in {p}" for v, p in values.values())
             raise ValueError(
                 f"results of different {name} cannot be mixed in one table: {listing}. "
                 f"Point the command at a directory of one {name}."
