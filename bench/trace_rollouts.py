@@ -107,7 +107,8 @@ def main() -> None:
         results.append(r)
         print(
             f"| {e} | {len(demo)} | {r['success_step'] or '-'} | {r['gap_cm']:.1f} "
-            f"| {100 * r['pinned']:.0f} % |"
+            f"| {100 * r['pinned']:.0f} % |",
+            flush=True,  # an episode takes tens of seconds: show each row as it comes
         )
         env.close()
     wins = sum(r["success_step"] is not None for r in results)
