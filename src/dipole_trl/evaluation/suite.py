@@ -52,6 +52,7 @@ from dipole_trl.envs.tabletop import BENCHMARK_VERSION
 from dipole_trl.evaluation.blind import blind_replay
 from dipole_trl.evaluation.env import EVAL_STREAM_OFFSET
 from dipole_trl.evaluation.rollout import evaluate
+from dipole_trl.experiments.results import RESULTS_FORMAT, RESULTS_VERSION
 from dipole_trl.keys import ACTION_CHUNK_KEY
 
 __all__ = [
@@ -68,8 +69,6 @@ __all__ = [
     "write_results",
 ]
 
-RESULTS_FORMAT = "dipole_trl.results"
-RESULTS_VERSION = 1
 Baseline = Literal["untrained", "blind", "expert"]
 BASELINES: tuple[str, ...] = ("untrained", "blind", "expert")
 Masked = Literal["none", "rgb", "point_cloud", "both"]

@@ -1,0 +1,238 @@
+"""The ``results.json`` schema of one grid cell: reading it, validating it, and checking
+that the cells of one table were made alike.
+
+One file per cell (model x task x level x seed), as the evaluation suite writes it; the
+fields are in ``docs/experiments.md``. A file that cannot be read or breaks the schema
+raises :class:`ResultsError` and :func:`load_results` skips it (the grid re-runs that
+cell); :func:`check_consistent` refuses cells of different benchmark versions, presets
+or training settings. :mod:`dipole_trl.experiments.tables` aggregates what this reads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "RESULTS_FORMAT",
+    "RESULTS_VERSION",
+    "SPLITS",
+    "POLICIES",
+    "MASKED",
+    "SETTING_FIELDS",
+    "ResultsError",
+    "Row",
+    "Cell",
+    "load_results",
+    "check_consistent",
+]
+
+logger = logging.getLogger(__name__)
+
+RESULTS_FORMAT = "dipole_trl.results"
+RESULTS_VERSION = 1
+SPLITS = ("iid", "ood")
+POLICIES = ("trained", "untrained", "blind", "expert")  # expert rows are read, not tabulated
+MASKED = (None, "none", "rgb", "point_cloud", "both")  # "none" is read as None
+#: The training setting every cell of one table shares, beyond the preset's name: the
+#: recipe's ``config`` fields (``policy.`` ones from its policy config). A preset run with
+#: ``--image-size 96`` is another setting, even though its ``preset`` still reads "quick".
+SETTING_FIELDS = (
+    "num_demos",
+    "batch_size",
+    "num_epochs",
+    "steps_per_epoch",
+    "lr",
+    "policy.image_size",
+    "policy.num_points",
+    "policy.n_obs_steps",
+    "policy.horizon",
+    "policy.n_action_steps",
+)
+
+
+class ResultsError(ValueError):
+    """A ``results.json`` that cannot be read or breaks the schema (the cell is skipped)."""
+
+
+@dataclass(frozen=True)
+class Row:
+    split: str
+    variant: str | None
+    masked: str | None
+    policy: str
+    successes: int
+    trials: int
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One ``results.json``: a (model, task, level, seed) run and its evaluation rows."""
+
+    path: Path
+    benchmark_version: Any
+    preset: str
+    model: str
+    task: str
+    level: str
+    seed: int
+    pretrained: str | None
+    rows: tuple[Row, ...] = field(repr=False)
+    #: ``{field: value}`` of :data:`SETTING_FIELDS` from the file's ``config`` (empty without one)
+    setting: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def label(self) -> str:
+        """The column of this cell: the model, plus where its encoder was pretrained."""
+        if self.pretrained is None:
+            return self.model
+        return f"{self.model} (pretrained: {Path(str(self.pretrained)).name})"
+
+
+def _require(obj: dict, key: str, types, where: str, allow_none: bool = False):
+    if key not in obj:
+        raise ResultsError(f"{where}: missing field {key!r}")
+    value = obj[key]
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
+        raise ResultsError(f"{where}: field {key!r} is {value!r}, expected {types}")
+    if not isinstance(value, types):
+        raise ResultsError(
+            f"{where}: field {key!r} is {value!r} ({type(value).__name__}), expected {types}"
+        )
+    return value
+
+
+def _parse(path: Path) -> Cell:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ResultsError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(data, dict):
+        raise ResultsError(f"{path}: top level is {type(data).__name__}, expected an object")
+    if data.get("format") != RESULTS_FORMAT:
+        raise ResultsError(f"{path}: format is {data.get('format')!r}, expected {RESULTS_FORMAT!r}")
+    if data.get("version") != RESULTS_VERSION:
+        raise ResultsError(
+            f"{path}: version is {data.get('version')!r}, expected {RESULTS_VERSION}"
+        )
+    where = str(path)
+    head = dict(
+        benchmark_version=_require(data, "benchmark_version", (int, str), where),
+        preset=_require(data, "preset", str, where, allow_none=True),
+        model=_require(data, "model", str, where),
+        task=_require(data, "task", str, where),
+        level=_require(data, "level", str, where),
+        seed=_require(data, "seed", int, where),
+        pretrained=_require(data, "pretrained", str, where, allow_none=True),
+    )
+    raw_rows = _require(data, "rows", list, where)
+    rows = []
+    for i, r in enumerate(raw_rows):
+        at = f"{path}: rows[{i}]"
+        if not isinstance(r, dict):
+            raise ResultsError(f"{at} is {type(r).__name__}, expected an object")
+        split = _require(r, "split", str, at)
+        policy = _require(r, "policy", str, at)
+        # the evaluation suite's rows also carry task / level / model; absent masked or
+        # variant mean none
+        masked = _require({"masked": None, **r}, "masked", str, at, allow_none=True)
+        variant = _require({"variant": None, **r}, "variant", str, at, allow_none=True)
+        for name in ("task", "level"):
+            if name in r and r[name] != head[name]:
+                raise ResultsError(
+                    f"{at}: {name} is {r[name]!r}, but the cell is {name} {head[name]!r}"
+                )
+        s = _require(r, "successes", int, at)
+        n = _require(r, "trials", int, at)
+        rate = _require(r, "success_rate", (int, float), at)
+        if split not in SPLITS:
+            raise ResultsError(f"{at}: split is {split!r}, expected one of {SPLITS}")
+        if policy not in POLICIES:
+            raise ResultsError(f"{at}: policy is {policy!r}, expected one of {POLICIES}")
+        if masked not in MASKED:
+            raise ResultsError(f"{at}: masked is {masked!r}, expected one of {MASKED}")
+        if n <= 0 or not 0 <= s <= n:
+            raise ResultsError(
+                f"{at}: successes / trials is {s}/{n}, expected 0 <= successes <= trials, trials > 0"
+            )
+        if abs(rate - s / n) > 1e-6:
+            raise ResultsError(
+                f"{at}: success_rate is {rate}, but successes / trials = {s}/{n} = {s / n:.6f}"
+            )
+        rows.append(Row(split, variant, None if masked == "none" else masked, policy, s, n))
+    return Cell(path=path, rows=tuple(rows), setting=_setting(data.get("config"), where), **head)
+
+
+def _setting(config: Any, where: str) -> dict[str, Any]:
+    if config is None:
+        return {}
+    if not isinstance(config, dict):
+        raise ResultsError(
+            f"{where}: field 'config' is {type(config).__name__}, expected an object"
+        )
+    out = {}
+    for name in SETTING_FIELDS:
+        value: Any = config
+        for part in name.split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        if value is not None:
+            out[name] = value
+    return out
+
+
+def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, str]]]:
+    """Every ``root/**/results.json``: ``(cells, skipped)``, ``skipped = [(path, reason)]``.
+
+    Raises:
+        ValueError: two files describe the same cell (model, pretrained, task, level, seed).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"results directory {root} does not exist")
+    cells, skipped, seen = [], [], {}
+    for path in sorted(root.rglob("results.json")):
+        try:
+            cell = _parse(path)
+        except ResultsError as err:
+            logger.warning("skipped %s", err)
+            skipped.append((path, str(err)))
+            continue
+        key = (cell.label, cell.task, cell.level, cell.seed)
+        if key in seen:
+            raise ValueError(
+                f"two results for the cell model={cell.label!r} task={cell.task!r} level={cell.level!r} "
+                f"seed={cell.seed}: {seen[key]} and {path}"
+            )
+        seen[key] = path
+        cells.append(cell)
+    return cells, skipped
+
+
+def check_consistent(cells: Sequence[Cell]) -> None:
+    """Refuses cells of different ``benchmark_version``, ``preset`` or training setting
+    (:data:`SETTING_FIELDS`, for the cells whose file records it); names the field."""
+    unrecorded = object()
+    fields = [(name, lambda c, n=name: getattr(c, n)) for name in ("benchmark_version", "preset")]
+    fields += [
+        (f"config.{name}", lambda c, n=name: c.setting.get(n, unrecorded))
+        for name in SETTING_FIELDS
+    ]
+    for name, get in fields:
+        values: dict[str, tuple[Any, Path]] = {}  # JSON spelling (lists hash) -> (value, a file)
+        for cell in cells:
+            value = get(cell)
+            if value is not unrecorded:
+                values.setdefault(json.dumps(value), (value, cell.path))
+        if len(values) > 1:
+            listing = "; ".join(f"{v!r} in {p}" for v, p in values.values())
+            raise ValueError(
+                f"results of different {name} cannot be mixed in one table: {listing}. "
+                f"Point the command at a directory of one {name}."
+            )
