@@ -547,6 +547,7 @@ def test_baseline_runs_closed_loop_in_the_benchmark(name, batch):
         "modules.baselines",
         "modules.condition",
         "experiments.tables",
+        "experiments.results",
     ],
 )
 def test_docstring_examples_run(module):

@@ -192,6 +192,23 @@ def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, 
 
     Raises:
         ValueError: two files describe the same cell (model, pretrained, task, level, seed).
+
+    Examples:
+        >>> import json, pathlib, tempfile
+        >>> root = pathlib.Path(tempfile.mkdtemp())
+        >>> row = {"split": "iid", "policy": "trained", "successes": 9, "trials": 10,
+        ...        "success_rate": 0.9}
+        >>> cell = {"format": RESULTS_FORMAT, "version": RESULTS_VERSION,
+        ...         "benchmark_version": 2, "preset": "quick", "model": "dipole",
+        ...         "task": "close_box", "level": "L1", "seed": 42, "pretrained": None,
+        ...         "rows": [row], "config": {"num_epochs": 24}}
+        >>> _ = (root / "a").mkdir(), (root / "a" / "results.json").write_text(json.dumps(cell))
+        >>> _ = (root / "b").mkdir(), (root / "b" / "results.json").write_text("{not json")
+        >>> cells, skipped = load_results(root)
+        >>> [(c.model, c.rows[0].successes, c.setting) for c in cells]
+        [('dipole', 9, {'num_epochs': 24})]
+        >>> [p.parent.name for p, _ in skipped]
+        ['b']
     """
     root = Path(root)
     if not root.is_dir():
