@@ -4,6 +4,7 @@ Usage::
 
     python bench/trace_rollouts.py runs/quick/checkpoint.pt data/close_box-L0-64px-256pts-seed42-v1
     python bench/trace_rollouts.py CKPT DATA --episodes 10 --raw --trace 0
+    python bench/trace_rollouts.py CKPT DATA --episodes 4 --trace 3 --plot paths.png
 
 Each episode ``k`` of the dataset is replayed in the environment with the same layout
 (the generator's ``seed`` and the episode's ``attempt``): the observations at reset are
@@ -11,7 +12,8 @@ the demonstration's own. The policy acts closed loop, executing ``n_action_steps
 each chunk. Per episode it prints whether and when the policy succeeds, how far its hand
 is from the demonstration's hand at the same step (mean over the demonstration's
 length), and the share of executed positions pinned at the edge of the action range
-(where the sampler clips ``[-1, 1]``). ``--trace k`` prints episode ``k`` step by step.
+(where the sampler clips ``[-1, 1]``). ``--trace k`` prints episode ``k`` step by step, and
+``--plot FILE.png`` draws the traced episodes' hand paths beside the demonstrations'.
 It separates "the policy cannot reproduce what it was trained on" from "it does not
 generalize" (docs/results.md).
 """
@@ -40,6 +42,7 @@ def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
     td = env.reset()
     history = collections.deque([td.select(*obs_keys).clone()] * to, maxlen=to)
     gaps, pinned, success_step = [], 0, None
+    path, demo_path = [], []  # [t, 3] hand and demonstrated hand positions
     for t in range(max_steps):
         if t % ta == 0:
             obs = torch.stack(list(history)).unsqueeze(0)
@@ -56,6 +59,8 @@ def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
         demo_hand = demo[keys.PROPRIO_KEY][min(t + 1, len(demo) - 1)][:3]
         if t + 1 < len(demo):
             gaps.append((hand - demo_hand).norm().item())
+        path.append(hand.tolist())
+        demo_path.append(demo_hand.tolist())
         if trace:
             print(
                 f"  step {t:2d}  hand {[round(v, 3) for v in hand.tolist()]}  "
@@ -68,7 +73,35 @@ def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
         "success_step": success_step,
         "gap_cm": 100 * statistics.mean(gaps) if gaps else float("nan"),
         "pinned": pinned / (t + 1),
+        "path": path,
+        "demo_path": demo_path[: len(demo) - 1],
     }
+
+
+def plot_paths(traced: dict[int, dict], out: str) -> None:
+    """Top view (x, y) and height (z) over time of each traced episode: policy vs demonstration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(traced), 2, figsize=(10, 3.6 * len(traced)), squeeze=False)
+    for (ax_xy, ax_z), (e, r) in zip(axes, traced.items()):
+        hand, demo = torch.tensor(r["path"]), torch.tensor(r["demo_path"])
+        ax_xy.plot(demo[:, 0], demo[:, 1], "k-", label="demonstration")
+        ax_xy.plot(hand[:, 0], hand[:, 1], "C1-", label="policy, closed loop")
+        grasp = demo[demo[:, 2].argmin()]
+        ax_xy.plot(grasp[0], grasp[1], "k*", ms=12, label="demonstrated grasp")
+        ax_xy.plot(hand[0, 0], hand[0, 1], "ko", ms=5, label="start")
+        ax_xy.set(xlabel="x (m)", ylabel="y (m)", title=f"episode {e}: top view", aspect="equal")
+        ax_xy.legend(fontsize=7)
+        ax_z.plot(demo[:, 2], "k-", label="demonstration")
+        ax_z.plot(hand[:, 2], "C1-", label="policy")
+        ax_z.set(xlabel="step", ylabel="hand height z (m)", title=f"episode {e}: height")
+        ax_z.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
 
 
 def main() -> None:
@@ -79,6 +112,7 @@ def main() -> None:
     parser.add_argument("--raw", action="store_true", help="trained weights instead of the EMA")
     parser.add_argument("--trace", type=int, nargs="*", default=[], help="episodes to print")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--plot", default=None, help="PNG of the --trace episodes' hand paths")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(args.threads)
@@ -90,7 +124,7 @@ def main() -> None:
     print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
     print("| episode | demo steps | success at step | mean hand gap (cm) | pinned at range edge |")
     print("|---:|---:|---:|---:|---:|")
-    results = []
+    results, traced = [], {}
     for e in range(min(args.episodes, len(buffer.episodes))):
         env = make_env(
             info["task"],
@@ -105,6 +139,8 @@ def main() -> None:
         demo = buffer.episode(e)
         r = rollout(policy, env, demo, max_steps=info["max_steps"], trace=e in args.trace)
         results.append(r)
+        if e in args.trace:
+            traced[e] = r
         print(
             f"| {e} | {len(demo)} | {r['success_step'] or '-'} | {r['gap_cm']:.1f} "
             f"| {100 * r['pinned']:.0f} % |",
@@ -116,6 +152,9 @@ def main() -> None:
         f"\n{wins} / {len(results)} demonstrations reproduced; mean hand gap "
         f"{statistics.mean(r['gap_cm'] for r in results):.1f} cm"
     )
+    if args.plot and traced:
+        plot_paths(traced, args.plot)
+        print(f"paths of episodes {sorted(traced)}: {args.plot}")
 
 
 if __name__ == "__main__":
