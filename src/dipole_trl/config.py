@@ -403,7 +403,8 @@ class PolicyConfig:
             "crop_size",
             f"0 (no crop) or an integer in [1, image_size={self.image_size}]",
         )
-        if self.crop_size and self.model not in ("rgbd_vit", "rgbd_multimae"):
+        spec = _MODELS.get(self.model, {})
+        if self.crop_size and spec.get("rgb") and spec.get("encoder", "resnet18") == "resnet18":
             need(  # the ResNet-18's five stride-2 stages need 32 px
                 self.crop_size >= 32,
                 "crop_size",

@@ -235,18 +235,19 @@ def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, 
 def check_consistent(cells: Sequence[Cell]) -> None:
     """Refuses cells of different ``benchmark_version``, ``preset`` or training setting
     (:data:`SETTING_FIELDS`, for the cells whose file records it); names the field."""
-    unrecorded = object()
-    fields = [(name, lambda c, n=name: getattr(c, n)) for name in ("benchmark_version", "preset")]
-    fields += [
-        (f"config.{name}", lambda c, n=name: c.setting.get(n, unrecorded))
-        for name in SETTING_FIELDS
+    recorded = [  # per cell: the fields it records, and its file
+        (
+            {"benchmark_version": c.benchmark_version, "preset": c.preset}
+            | {f"config.{k}": v for k, v in c.setting.items()},
+            c.path,
+        )
+        for c in cells
     ]
-    for name, get in fields:
+    for name in ("benchmark_version", "preset", *(f"config.{n}" for n in SETTING_FIELDS)):
         values: dict[str, tuple[Any, Path]] = {}  # JSON spelling (lists hash) -> (value, a file)
-        for cell in cells:
-            value = get(cell)
-            if value is not unrecorded:
-                values.setdefault(json.dumps(value), (value, cell.path))
+        for fields, path in recorded:
+            if name in fields:
+                values.setdefault(json.dumps(fields[name]), (fields[name], path))
         if len(values) > 1:
             listing = "; ".join(f"{v!r} in {p}" for v, p in values.values())
             raise ValueError(
