@@ -304,6 +304,19 @@ def test_ending_at_success_counts_what_playing_to_the_limit_counts():
         assert results[0][k] == results[1][k], k
 
 
+def test_evaluation_keeps_the_callers_thread_count():
+    # TorchRL's batched-env close() adds its sub-envs to the thread count, also for
+    # SerialEnv; an evaluation at 1 thread that came back at 3 changed the next one's
+    # numbers (and with them an untrained policy's episodes: 44.75 against 46.25 steps)
+    assert torch.get_num_threads() == 1  # the _one_thread fixture
+    policy = _make_tiny_policy()
+    evaluate(policy, task="close_box", num_trials=3, num_envs=3, max_steps=8, progress=False)
+    assert torch.get_num_threads() == 1
+    actions = torch.zeros(8, policy.config.action_dim)
+    blind_replay(actions, task="close_box", num_trials=3, num_envs=3, max_steps=8, progress=False)
+    assert torch.get_num_threads() == 1
+
+
 def test_untrained_policy_is_counted_masking_restored_and_video_written(tmp_path):
     policy = _make_tiny_policy()
     policy.train()

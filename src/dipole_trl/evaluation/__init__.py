@@ -36,6 +36,7 @@ from dipole_trl.evaluation.env import (
     HISTORY_KEY,
     STEP_COUNT_KEY,
     HistoryReader,
+    close_eval_env,
     history_key,
     make_eval_env,
 )
@@ -64,6 +65,7 @@ __all__ = [
     "HistoryReader",
     "MaskedModality",
     "blind_replay",
+    "close_eval_env",
     "eval_stream",
     "evaluate",
     "history_key",

@@ -49,6 +49,7 @@ __all__ = [
     "HISTORY_CANDIDATES",
     "STEP_COUNT_KEY",
     "HistoryReader",
+    "close_eval_env",
     "history_key",
     "make_eval_env",
 ]
@@ -292,3 +293,27 @@ class HistoryReader(TensorDictModuleBase):
                 value = value.to(tensordict.device)
             tensordict.set(key, value)
         return tensordict
+
+
+def close_eval_env(env: EnvBase, num_threads: int) -> None:
+    """Closes an env of :func:`make_eval_env` and sets this process's torch thread count
+    back to ``num_threads``, the count before the env was made.
+
+    TorchRL 0.15's batched-env ``close()`` adds the number of sub-envs to the thread count
+    (to undo what ``ParallelEnv`` takes at start), also for ``SerialEnv``, which takes
+    nothing: a caller's ``torch.set_num_threads(1)`` would end at 1 + K after an evaluation,
+    and the next evaluation's numbers would change with it.
+
+    Examples:
+        >>> threads = torch.get_num_threads()
+        >>> env = make_eval_env("close_box", num_envs=2, n_obs_steps=1, image_size=32,
+        ...                     num_points=64)
+        >>> _ = env.reset()
+        >>> close_eval_env(env, threads)
+        >>> torch.get_num_threads() == threads
+        True
+    """
+    try:
+        env.close()
+    finally:
+        torch.set_num_threads(num_threads)
