@@ -188,17 +188,27 @@ def bench_preset(
         print(f"| {label} | {seconds * 1e3:,.1f} ms |")
 
 
-def make_training_step(policy, batch, *, optimized: bool, amp, lr: float, steps: int):
+#: The step's forms: (label, channels-last ResNet, fused AdamW). The first is the step as
+#: it was before the speed work, the last the library default.
+STEP_FORMS = (
+    ("plain (NCHW, AdamW loop)", False, False),
+    ("fused AdamW only", False, True),
+    ("channels-last ResNet only", True, False),
+    ("optimized (library default)", True, True),
+)
+
+
+def make_training_step(policy, batch, *, channels_last: bool, fused: bool, amp, lr, steps):
     """The recipe's training step: forward (autocast), backward, AdamW, schedule, EMA.
 
-    ``optimized=False`` is the step as it was before the speed work (NCHW ResNet,
-    per-parameter AdamW loop, per-buffer EMA copy); ``True`` is the library default.
+    ``channels_last`` lays the ResNet out NHWC (else NCHW); ``fused`` takes AdamW's fused
+    kernel (else its per-parameter loop). Both on is the library default.
     """
     rgb = getattr(policy.obs_encoder, "rgb_encoder", None)
     if rgb is not None and hasattr(rgb, "set_memory_format"):
-        rgb.set_memory_format(torch.channels_last if optimized else torch.contiguous_format)
+        rgb.set_memory_format(torch.channels_last if channels_last else torch.contiguous_format)
     loss_fn = DiffusionLoss(policy)
-    opt = make_optimizer(policy, lr=lr, fused=None if optimized else False)
+    opt = make_optimizer(policy, lr=lr, fused=None if fused else False)
     sched = make_lr_scheduler(opt, num_training_steps=steps, num_warmup_steps=min(100, steps))
     ema = EMA(policy)
 
@@ -216,44 +226,51 @@ def make_training_step(policy, batch, *, optimized: bool, amp, lr: float, steps:
 
 
 def compare_step(name: str, repeats: int) -> None:
-    """The plain and the optimized step of a recipe preset, interleaved, same batch."""
+    """The step's four forms (:data:`STEP_FORMS`) of a recipe preset, interleaved, same batch."""
     (policy_fields, run_fields), Config = recipe_preset(name)
     batch_size = run_fields.get("batch_size", Config.batch_size)
     precision = run_fields.get("precision", Config.precision)
     lr = run_fields.get("lr", Config.lr)
     amp = autocast_dtype(precision, "cpu")
     fields = preset_policy_fields(name, "dipole")
-    steps, policies = {}, {}
-    for optimized in (False, True):
+    steps = {}
+    for label, channels_last, fused in STEP_FORMS:
         torch.manual_seed(42)
         policy = build_policy(dict(model="dipole", action_dim=10, proprio_dim=10, **fields))
         policy.train()
         batch = make_batch(policy, batch_size)
-        steps[optimized] = make_training_step(
-            policy, batch, optimized=optimized, amp=amp, lr=lr, steps=10 * repeats
+        steps[label] = make_training_step(
+            policy,
+            batch,
+            channels_last=channels_last,
+            fused=fused,
+            amp=amp,
+            lr=lr,
+            steps=10 * repeats,
         )
-        policies[optimized] = policy
     print(f"\n### training step of the recipe's `{name}` preset\n")
     print(
         f"policy fields {fields}; batch {batch_size}, precision {precision} -> "
         f"{'bf16 autocast' if amp is not None else 'fp32'}\n"
     )
-    for optimized in (False, True):  # warm-up
-        steps[optimized]()
-    times = {False: [], True: []}
+    for step in steps.values():  # warm-up
+        step()
+    times = {label: [] for label in steps}
     for _ in range(repeats):
-        for optimized in (False, True):
+        for label, step in steps.items():
             start = time.perf_counter()
-            steps[optimized]()
-            times[optimized].append(time.perf_counter() - start)
-    plain, fast = (statistics.median(times[k]) for k in (False, True))
-    print("| step | median | 10th-90th percentile |\n|---|---:|---:|")
-    for label, key in (("plain (NCHW, AdamW loop)", False), ("optimized (library default)", True)):
-        q = statistics.quantiles(times[key], n=10)
+            step()
+            times[label].append(time.perf_counter() - start)
+    plain = statistics.median(times[STEP_FORMS[0][0]])
+    print("| step | median | 10th-90th percentile | plain / this |\n|---|---:|---:|---:|")
+    for label, seconds in times.items():
+        q = statistics.quantiles(seconds, n=10)
+        median = statistics.median(seconds)
         print(
-            f"| {label} | {statistics.median(times[key]) * 1e3:,.1f} ms | "
-            f"{q[0] * 1e3:,.0f}-{q[-1] * 1e3:,.0f} ms |"
+            f"| {label} | {median * 1e3:,.1f} ms | {q[0] * 1e3:,.0f}-{q[-1] * 1e3:,.0f} ms | "
+            f"{plain / median:.2f}x |"
         )
+    fast = statistics.median(times[STEP_FORMS[-1][0]])
     print(f"\nspeed-up (plain / optimized, medians): {plain / fast:.2f}x")
 
 
