@@ -137,7 +137,12 @@ def test_pretraining_learns_depth_and_the_checkpoint_loads(demos, frames, tmp_pa
     points = batch.get(keys.POINT_CLOUD_KEY)
     before = encoder(points)
     projection = {k: v.clone() for k, v in encoder.projection.state_dict().items()}
-    load_pretrained_encoder(policy, ckpt)  # the generic loader reads the format
+    reads = []
+    load = torch.load
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(torch, "load", lambda *a, **k: reads.append(a[0]) or load(*a, **k))
+        load_pretrained_encoder(policy, ckpt)  # the generic loader reads the format
+    assert reads == [ckpt], reads  # and the file once, not once more for the module
     assert encoder.pretrained_from == str(ckpt) and pretrained_from(policy) == str(ckpt)
     assert not torch.allclose(before, encoder(points))
     for k, v in encoder.projection.state_dict().items():  # the projection is not pretrained

@@ -22,7 +22,12 @@ from pathlib import Path
 import torch
 from torch import nn
 
-__all__ = ["ENCODER_FORMATS", "load_pretrained_encoder", "read_encoder_checkpoint"]
+__all__ = [
+    "ENCODER_FORMATS",
+    "check_encoder_checkpoint",
+    "load_pretrained_encoder",
+    "read_encoder_checkpoint",
+]
 
 #: checkpoint ``format`` -> the module that writes and loads it
 ENCODER_FORMATS = {
@@ -47,6 +52,18 @@ def read_encoder_checkpoint(
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
         raise ValueError(f"{path}: not a readable torch checkpoint ({err})") from err
+    return check_encoder_checkpoint(state, path, formats, version)
+
+
+def check_encoder_checkpoint(
+    state: object, path: str | os.PathLike, formats: tuple[str, ...], version: int | None = None
+) -> dict:
+    """Checks the ``format`` / ``version`` of a checkpoint read from ``path``; returns it.
+
+    Raises:
+        ValueError: another format or version (the message names what was found and what
+            was expected).
+    """
     fmt = state.get("format") if isinstance(state, dict) else type(state).__name__
     if fmt not in formats:
         expected = repr(formats[0]) if len(formats) == 1 else f"one of {sorted(formats)}"
@@ -69,5 +86,6 @@ def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> nn.Mo
     """
     import importlib
 
-    fmt = read_encoder_checkpoint(path, tuple(ENCODER_FORMATS))["format"]
-    return importlib.import_module(ENCODER_FORMATS[fmt]).load_pretrained_encoder(target, path)
+    state = read_encoder_checkpoint(path, tuple(ENCODER_FORMATS))
+    module = importlib.import_module(ENCODER_FORMATS[state["format"]])
+    return module.load_pretrained_encoder(target, path, state=state)

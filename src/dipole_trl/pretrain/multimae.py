@@ -192,7 +192,9 @@ def _find_encoder(target: nn.Module) -> MultiMAEEncoder:
     return found[0]
 
 
-def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> MultiMAEEncoder:
+def load_pretrained_encoder(
+    target: nn.Module, path: str | os.PathLike, *, state: dict | None = None
+) -> MultiMAEEncoder:
     """Loads a :func:`pretrain_multimae` checkpoint into the MultiMAE encoder of ``target``.
 
     Call it before creating the EMA copy and the optimizer of a training run.
@@ -201,6 +203,8 @@ def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> Multi
         target: an ``rgbd_multimae`` policy (or any module holding one
             :class:`MultiMAEEncoder`), or the encoder itself.
         path: the checkpoint.
+        state: the checkpoint already read from ``path`` (by the generic
+            :func:`dipole_trl.pretrain.load_pretrained_encoder`), so it is not read twice.
 
     Returns:
         the encoder, with ``pretrained_from = str(path)``.
@@ -209,10 +213,13 @@ def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> Multi
         ValueError: not such a checkpoint, or its encoder config / image size / depth
             range differ from the target's (the message names the field).
     """
-    from dipole_trl.pretrain import read_encoder_checkpoint
+    from dipole_trl.pretrain import check_encoder_checkpoint, read_encoder_checkpoint
 
     path = Path(path)
-    state = read_encoder_checkpoint(path, (ENCODER_FORMAT,), ENCODER_VERSION)
+    if state is None:
+        state = read_encoder_checkpoint(path, (ENCODER_FORMAT,), ENCODER_VERSION)
+    else:
+        state = check_encoder_checkpoint(state, path, (ENCODER_FORMAT,), ENCODER_VERSION)
     encoder = _find_encoder(target)
     cfg = state["encoder_config"]
     expected = {"config": encoder.config, "image_size": encoder.image_size}

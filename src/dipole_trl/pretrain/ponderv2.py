@@ -248,7 +248,9 @@ def _find_encoder(target: nn.Module) -> SpUNetEncoder:
     return found[0]
 
 
-def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> SpUNetEncoder:
+def load_pretrained_encoder(
+    target: nn.Module, path: str | os.PathLike, *, state: dict | None = None
+) -> SpUNetEncoder:
     """Loads a :func:`pretrain_ponderv2` checkpoint into the SpUNet of ``target``.
 
     Call it before creating the EMA copy and the optimizer of a training run. The
@@ -258,6 +260,8 @@ def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> SpUNe
         target: a ``pc_ponderv2`` policy (or any module holding one
             :class:`SpUNetEncoder`), or the encoder itself.
         path: the checkpoint.
+        state: the checkpoint already read from ``path`` (by the generic
+            :func:`dipole_trl.pretrain.load_pretrained_encoder`), so it is not read twice.
 
     Returns:
         the encoder, with ``pretrained_from = str(path)``.
@@ -266,10 +270,13 @@ def load_pretrained_encoder(target: nn.Module, path: str | os.PathLike) -> SpUNe
         ValueError: not such a checkpoint, or its layout / voxel size / channels differ
             from the target's (the message names the field).
     """
-    from dipole_trl.pretrain import read_encoder_checkpoint
+    from dipole_trl.pretrain import check_encoder_checkpoint, read_encoder_checkpoint
 
     path = Path(path)
-    state = read_encoder_checkpoint(path, (ENCODER_FORMAT,), ENCODER_VERSION)
+    if state is None:
+        state = read_encoder_checkpoint(path, (ENCODER_FORMAT,), ENCODER_VERSION)
+    else:
+        state = check_encoder_checkpoint(state, path, (ENCODER_FORMAT,), ENCODER_VERSION)
     encoder = _find_encoder(target)
     cfg = state["encoder_config"]
     for field, want in _config_of(encoder).items():
