@@ -123,15 +123,19 @@ def test_cell_is_done_reads_results(tmp_path):
 
     cell = Cell("dipole", "close_box", "L0", 42)
     path = cell.directory(tmp_path) / "results.json"
+    run = dict(model="dipole", task="close_box", level="L0", seed=42, pretrained=None)
     assert not cell_is_done(cell, tmp_path, "smoke")
     row = dict(split="iid", policy="trained", successes=1, trials=2, success_rate=0.5)
-    write_results(
-        path, [row], model="dipole", task="close_box", level="L0", seed=42, preset="smoke"
-    )
+    write_results(path, [row], preset="smoke", **run)
     assert cell_is_done(cell, tmp_path, "smoke")
     assert not cell_is_done(cell, tmp_path, "quick")  # another preset's result
-    write_results(path, [], model="dipole", task="close_box", level="L0", seed=42, preset="smoke")
+    write_results(path, [], preset="smoke", **run)
     assert not cell_is_done(cell, tmp_path, "smoke")  # no rows
+    # a row the tables would refuse is not counted here either
+    write_results(path, [{**row, "successes": 3}], preset="smoke", **run)
+    assert not cell_is_done(cell, tmp_path, "smoke")  # 3 successes of 2 trials
+    write_results(path, [row], preset="smoke", **{**run, "seed": 7})
+    assert not cell_is_done(cell, tmp_path, "smoke")  # another cell's file
     path.write_text('{"format": "dipole_trl.results", "version": 1, "rows": [')
     assert not cell_is_done(cell, tmp_path, "smoke")  # corrupt
 

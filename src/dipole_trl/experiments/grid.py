@@ -24,8 +24,9 @@ baselines) and writes the cell's ``results.json``. ``/`` in a task name (MetaWor
 
 Resuming, at cell granularity:
 
-- a cell whose ``results.json`` reads (:func:`~dipole_trl.evaluation.read_results`), holds
-  rows and names this cell and preset is **done** and skipped;
+- a cell whose ``results.json`` passes the tables' schema
+  (:func:`~dipole_trl.experiments.results.read_cell`), holds rows and names this cell and
+  preset is **done** and skipped;
 - any other cell runs with ``--resume``: a killed one continues from its last periodic
   checkpoint ``checkpoints/step_*.pt`` (a fresh one starts from step 0); a corrupt
   ``results.json`` is moved aside to ``results.json.corrupt`` first, never counted;
@@ -64,7 +65,7 @@ from typing import Any, Literal
 from dipole_trl.atomic import write_json_atomic
 from dipole_trl.config import MODEL_NAMES
 from dipole_trl.envs import LEVELS, task_class
-from dipole_trl.evaluation import read_results
+from dipole_trl.experiments.results import ResultsError, read_cell
 
 __all__ = ["Cell", "GridConfig", "GridError", "cell_is_done", "main", "run_cell", "run_grid"]
 
@@ -167,19 +168,18 @@ def load_or_create_grid(root: Path, config: GridConfig, cells: Sequence[Cell]) -
 
 
 def cell_is_done(cell: Cell, root: str | os.PathLike, preset: str) -> bool:
-    """Whether the cell's ``results.json`` reads, holds rows and names this cell and preset."""
+    """Whether the cell's ``results.json`` passes the tables' schema
+    (:func:`~dipole_trl.experiments.results.read_cell`), holds rows and names this cell
+    and preset."""
     path = cell.directory(root) / "results.json"
     if not path.exists():
         return False
     try:
-        data = read_results(path)
-    except (ValueError, OSError):  # JSONDecodeError is a ValueError
+        found = read_cell(path)
+    except ResultsError:
         return False
-    expected = {**asdict(cell), "preset": preset}
-    rows = data.get("rows")
-    return (
-        bool(rows) and isinstance(rows, list) and all(data.get(k) == v for k, v in expected.items())
-    )
+    ran = (found.model, found.task, found.level, found.seed, found.preset)
+    return bool(found.rows) and ran == (cell.model, cell.task, cell.level, cell.seed, preset)
 
 
 def cell_command(

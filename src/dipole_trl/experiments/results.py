@@ -28,6 +28,7 @@ __all__ = [
     "ResultsError",
     "Row",
     "Cell",
+    "read_cell",
     "load_results",
     "check_consistent",
 ]
@@ -109,7 +110,14 @@ def _require(obj: dict, key: str, types, where: str, allow_none: bool = False):
     return value
 
 
-def _parse(path: Path) -> Cell:
+def read_cell(path: str | os.PathLike) -> Cell:
+    """Reads one ``results.json`` and checks it against the schema.
+
+    Raises:
+        ResultsError: not valid JSON, another format or version, or a field missing or
+            of the wrong type or value (the message names the file, row and field).
+    """
+    path = Path(path)
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -216,7 +224,7 @@ def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, 
     cells, skipped, seen = [], [], {}
     for path in sorted(root.rglob("results.json")):
         try:
-            cell = _parse(path)
+            cell = read_cell(path)
         except ResultsError as err:
             logger.warning("skipped %s", err)
             skipped.append((path, str(err)))
