@@ -315,6 +315,18 @@ def test_evaluation_keeps_the_callers_thread_count():
     actions = torch.zeros(8, policy.config.action_dim)
     blind_replay(actions, task="close_box", num_trials=3, num_envs=3, max_steps=8, progress=False)
     assert torch.get_num_threads() == 1
+    for parallel in (False, True):  # the env itself restores it, whoever closes it
+        env = make_eval_env(
+            "close_box",
+            num_envs=2,
+            n_obs_steps=1,
+            image_size=IMAGE,
+            num_points=POINTS,
+            parallel=parallel,
+        )
+        env.reset()
+        env.close()
+        assert torch.get_num_threads() == 1, parallel
 
 
 def test_untrained_policy_is_counted_masking_restored_and_video_written(tmp_path):

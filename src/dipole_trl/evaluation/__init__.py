@@ -36,7 +36,6 @@ from dipole_trl.evaluation.env import (
     HISTORY_KEY,
     STEP_COUNT_KEY,
     HistoryReader,
-    close_eval_env,
     history_key,
     make_eval_env,
 )
@@ -65,7 +64,6 @@ __all__ = [
     "HistoryReader",
     "MaskedModality",
     "blind_replay",
-    "close_eval_env",
     "eval_stream",
     "evaluate",
     "history_key",

@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, close_eval_env, make_eval_env
+from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
 from dipole_trl.evaluation.rollout import _run
 from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY
 
@@ -133,7 +133,6 @@ def blind_replay(
     else:
         actions = mean_action_sequence([torch.as_tensor(a) for a in buffer_or_actions])
     start = time.perf_counter()
-    num_threads = torch.get_num_threads()
     env = make_eval_env(
         task,
         level,
@@ -156,7 +155,7 @@ def blind_replay(
             progress=progress,
         )
     finally:
-        close_eval_env(env, num_threads)
+        env.close()
     return {
         "task": task,
         "level": level,

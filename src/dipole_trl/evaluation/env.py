@@ -49,7 +49,6 @@ __all__ = [
     "HISTORY_CANDIDATES",
     "STEP_COUNT_KEY",
     "HistoryReader",
-    "close_eval_env",
     "history_key",
     "make_eval_env",
 ]
@@ -78,6 +77,35 @@ def history_key(key: NestedKey) -> NestedKey:
     """
     key = (key,) if isinstance(key, str) else tuple(key)
     return (HISTORY_KEY, *(key[1:] if key[0] == OBS_KEY and len(key) > 1 else key))
+
+
+class _KeepsThreadCount:
+    """A batched env whose ``close()`` leaves this process's torch thread count as it was
+    when the env was made.
+
+    TorchRL 0.15's batched-env ``close()`` adds the number of sub-envs to the thread count
+    (to undo what ``ParallelEnv`` takes at start), also for ``SerialEnv``, which takes
+    nothing: a caller's ``torch.set_num_threads(1)`` would end at 1 + K after an
+    evaluation, and the next evaluation's numbers would change with it.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.__dict__["_threads_at_make"] = torch.get_num_threads()
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        try:
+            super().close(raise_if_closed=raise_if_closed)
+        finally:
+            torch.set_num_threads(self.__dict__["_threads_at_make"])
+
+
+class _SerialEvalEnv(_KeepsThreadCount, SerialEnv):
+    pass
+
+
+class _ParallelEvalEnv(_KeepsThreadCount, ParallelEnv):
+    pass
 
 
 def _make_sub_env(
@@ -226,7 +254,7 @@ def make_eval_env(
         )
         for i in range(num_envs)
     ]
-    batched = (ParallelEnv if parallel else SerialEnv)(num_envs, factories)
+    batched = (_ParallelEvalEnv if parallel else _SerialEvalEnv)(num_envs, factories)
     spec = batched.observation_spec
     if history_keys is None:
         history_keys = [k for k in HISTORY_CANDIDATES if k in spec.keys(True, True)]
@@ -293,27 +321,3 @@ class HistoryReader(TensorDictModuleBase):
                 value = value.to(tensordict.device)
             tensordict.set(key, value)
         return tensordict
-
-
-def close_eval_env(env: EnvBase, num_threads: int) -> None:
-    """Closes an env of :func:`make_eval_env` and sets this process's torch thread count
-    back to ``num_threads``, the count before the env was made.
-
-    TorchRL 0.15's batched-env ``close()`` adds the number of sub-envs to the thread count
-    (to undo what ``ParallelEnv`` takes at start), also for ``SerialEnv``, which takes
-    nothing: a caller's ``torch.set_num_threads(1)`` would end at 1 + K after an evaluation,
-    and the next evaluation's numbers would change with it.
-
-    Examples:
-        >>> threads = torch.get_num_threads()
-        >>> env = make_eval_env("close_box", num_envs=2, n_obs_steps=1, image_size=32,
-        ...                     num_points=64)
-        >>> _ = env.reset()
-        >>> close_eval_env(env, threads)
-        >>> torch.get_num_threads() == threads
-        True
-    """
-    try:
-        env.close()
-    finally:
-        torch.set_num_threads(num_threads)

@@ -42,13 +42,7 @@ from torchrl.modules import MultiStepActorWrapper
 from tqdm import tqdm
 
 from dipole_trl.envs.observation import EPISODE_KEY
-from dipole_trl.evaluation.env import (
-    EVAL_SEED,
-    STEP_COUNT_KEY,
-    HistoryReader,
-    close_eval_env,
-    make_eval_env,
-)
+from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, HistoryReader, make_eval_env
 from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY, OBS_KEY, RGB_KEY
 from dipole_trl.modules.condition import MaskedModality
 
@@ -405,7 +399,6 @@ def evaluate(
     env_kwargs.setdefault(
         "history_keys", [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == OBS_KEY]
     )
-    num_threads = torch.get_num_threads()
     env = make_eval_env(
         task,
         level,
@@ -441,7 +434,7 @@ def evaluate(
                 counter = _run_collector(env, HistoryReader(policy), policy_device=device, **run)
     finally:
         policy.train(was_training)
-        close_eval_env(env, num_threads)
+        env.close()
     result = {
         "task": task,
         "level": level,
