@@ -4,9 +4,10 @@ Usage::
 
     python bench/bench_chunks.py runs/quick/checkpoint.pt data/close_box-L0-64px-512pts-seed42-v1
     python bench/bench_chunks.py CKPT DATA --samplers ddpm:100 ddim:10 --raw
+    python bench/bench_chunks.py CKPT DATA --samplers ddpm:100 --starts 0 1 2 4 8 16
 
-For windows of the first ``--episodes`` demonstrations (every other one, steps 1, 9, 17,
-25), the policy sees the demonstration's own observations and predicts a chunk; the
+For windows of the first ``--episodes`` demonstrations (every other one, windows starting
+at steps ``--starts``, default 1, 9, 17, 25; a row per start step besides), the policy sees the demonstration's own observations and predicts a chunk; the
 figure is the mean distance (metres) between the executed chunk's end-effector positions
 and the demonstrated ones. It separates "the network has not learned" from "the sampler
 loses what it learned" (the DDIM vs DDPM figures of docs/policy.md and docs/results.md).
@@ -26,22 +27,25 @@ from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer
 
 
-def chunk_errors(policy, buffer: DemonstrationBuffer, episodes: int) -> list[float]:
+def chunk_errors(
+    policy, buffer: DemonstrationBuffer, episodes: int, starts=(1, 9, 17, 25)
+) -> dict[int, list[float]]:
+    """``{start step: [mean miss (m) of each window starting there]}``."""
     to, ta = policy.n_obs_steps, policy.n_action_steps
     obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
-    errors = []
+    errors = {t: [] for t in starts}
     for e in range(0, min(episodes, len(buffer.episodes)), 2):
         ep = buffer.episode(e)
-        for t in (1, 9, 17, 25):
-            if t - to + 1 < 0 or t + ta > len(ep):
+        for t in starts:
+            if t + ta > len(ep):
                 continue
-            obs = TensorDict(
-                {k: ep[k][t - to + 1 : t + 1].unsqueeze(0) for k in obs_keys}, batch_size=[1]
-            )
+            # the history before step 0 repeats the first frame, as in training (data/buffer.py)
+            steps = torch.arange(t - to + 1, t + 1).clamp(min=0)
+            obs = TensorDict({k: ep[k][steps].unsqueeze(0) for k in obs_keys}, batch_size=[1])
             torch.manual_seed(0)
             chunk = policy(obs)[keys.ACTION_CHUNK_KEY][0, :, :3]
             true = ep[keys.ACTION_KEY][t : t + ta, :3]
-            errors.append((chunk - true).norm(dim=-1).mean().item())
+            errors[t].append((chunk - true).norm(dim=-1).mean().item())
     return errors
 
 
@@ -53,6 +57,9 @@ def main() -> None:
         "--samplers", nargs="+", default=["ddpm:100", "ddpm:25", "ddim:10", "ddim:100"]
     )
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument(
+        "--starts", type=int, nargs="+", default=[1, 9, 17, 25], help="window start steps"
+    )
     parser.add_argument("--raw", action="store_true", help="trained weights instead of the EMA")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
@@ -60,16 +67,19 @@ def main() -> None:
     policy = load_policy(args.checkpoint, ema=not args.raw)
     buffer = DemonstrationBuffer(args.data, horizon=1)
     print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
-    print("| sampler | steps | windows | mean miss (cm) | median (cm) |")
-    print("|---|---:|---:|---:|---:|")
+    print("| sampler | steps | window start | windows | mean miss (cm) | median (cm) |")
+    print("|---|---:|---|---:|---:|---:|")
     for item in args.samplers:
         sampler, steps = item.split(":")
         policy.set_sampler(sampler, int(steps))
-        errors = chunk_errors(policy, buffer, args.episodes)
-        print(
-            f"| {sampler} | {steps} | {len(errors)} | {100 * statistics.mean(errors):.1f} "
-            f"| {100 * statistics.median(errors):.1f} |"
-        )
+        per_start = chunk_errors(policy, buffer, args.episodes, args.starts)
+        rows = [(str(t), v) for t, v in per_start.items() if v]
+        rows.append(("all", [e for v in per_start.values() for e in v]))
+        for start, errors in rows:
+            print(
+                f"| {sampler} | {steps} | {start} | {len(errors)} "
+                f"| {100 * statistics.mean(errors):.1f} | {100 * statistics.median(errors):.1f} |"
+            )
 
 
 if __name__ == "__main__":

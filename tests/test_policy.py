@@ -344,3 +344,49 @@ def test_compiled_sampler_gives_the_eager_chunk():
     policy.compile_sampler(False)
     torch.manual_seed(5)
     assert torch.equal(policy(obs.clone())[keys.ACTION_CHUNK_KEY], eager[-1])
+
+
+def _proprio_seen(policy, obs, *, draws: int) -> torch.Tensor:
+    """What the proprio MLP receives over ``draws`` calls of ``encode``: ``[draws, *B, To, Dp]``."""
+    seen = []
+    hook = policy.obs_encoder.proprio_encoder.register_forward_pre_hook(
+        lambda _module, args: seen.append(args[0].detach().clone())
+    )
+    try:
+        for _ in range(draws):
+            policy.encode(obs)
+    finally:
+        hook.remove()
+    return torch.stack(seen)
+
+
+def test_proprio_noise_has_its_std_in_training_and_is_off_at_inference():
+    torch.manual_seed(0)
+    obs = make_obs((16,), n_obs_steps=2)
+    clean = make_small_policy("pc_dp3", n_obs_steps=2)
+    noisy = make_small_policy("pc_dp3", n_obs_steps=2, proprio_noise=0.1)
+    noisy.load_state_dict(clean.state_dict())
+    clean.train()
+    reference = _proprio_seen(clean, obs, draws=2)
+    assert torch.equal(reference[0], reference[1])  # no noise unless asked for
+    noisy.train()
+    seen = _proprio_seen(noisy, obs, draws=20)
+    noise = seen - reference[0]
+    # the measured std of the added noise, over 20 x 16 x 2 x 9 draws, is the configured one
+    assert abs(noise.std().item() - 0.1) < 0.005
+    assert abs(noise.mean().item()) < 0.005
+    assert not torch.equal(seen[0], seen[1])  # a fresh draw per call
+    noisy.eval()
+    assert torch.equal(_proprio_seen(noisy, obs, draws=1)[0], reference[0])
+    # the training loss sees the noise, sampling does not: same chunk as the clean network
+    torch.manual_seed(1)
+    a = noisy(obs.select(*noisy.in_keys))[keys.ACTION_CHUNK_KEY]
+    torch.manual_seed(1)
+    b = clean.eval()(obs.select(*clean.in_keys))[keys.ACTION_CHUNK_KEY]
+    assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), float("inf"), True])
+def test_bad_proprio_noise_is_named(value):
+    with pytest.raises(ConfigError, match="proprio_noise: got .*expected a finite number >= 0"):
+        make_small_policy("pc_dp3", proprio_noise=value)

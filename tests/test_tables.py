@@ -405,6 +405,17 @@ def test_a_preset_with_other_flags_is_another_setting(grid):
     cells, _ = load_results(grid)
     with pytest.raises(ValueError, match=r"config\.policy\.image_size.*64.*96"):
         build_tables(cells)
+    # a training-time augmentation is part of the setting too
+    data["config"]["policy"] = {"image_size": 64, "num_points": 256, "proprio_noise": 0.1}
+    for other in sorted(grid.rglob("results.json")):
+        if other != path:
+            d = json.loads(other.read_text())
+            d["config"]["policy"]["proprio_noise"] = 0.0
+            other.write_text(json.dumps(d))
+    path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    with pytest.raises(ValueError, match=r"config\.policy\.proprio_noise.*0\.0.*0\.1"):
+        build_tables(cells)
     data["config"] = "not an object"
     path.write_text(json.dumps(data))
     cells, skipped = load_results(grid)

@@ -148,6 +148,10 @@ class PolicyConfig:
     """Model-dependent: PointNet output (128; DP3's 64 for ``pc_dp3``)."""
     proprio_feature_dim: int = 64
     """Proprioception MLP output."""
+    proprio_noise: float = 0.0
+    """Training-time augmentation: the std of Gaussian noise added to the normalized
+    proprioception (``[-1, 1]`` units) in train mode, never at inference; 0, the default:
+    none (the paper is silent on augmentation; docs/policy.md, "Proprioception noise")."""
     # -- the baselines' own encoders (modules/baselines.py)
     max_depth: float | None = None
     """Model-dependent (RGB-D baselines): metres mapped to +1 by the depth normalization (3.0)."""
@@ -402,6 +406,13 @@ class PolicyConfig:
             or (isinstance(self.crop_size, int) and 0 <= self.crop_size <= self.image_size),
             "crop_size",
             f"0 (no crop) or an integer in [1, image_size={self.image_size}]",
+        )
+        need(
+            isinstance(self.proprio_noise, (int, float))
+            and not isinstance(self.proprio_noise, bool)
+            and 0.0 <= float(self.proprio_noise) < float("inf"),
+            "proprio_noise",
+            "a finite number >= 0 (0: no noise)",
         )
         spec = _MODELS.get(self.model, {})
         if self.crop_size and spec.get("rgb") and spec.get("encoder", "resnet18") == "resnet18":

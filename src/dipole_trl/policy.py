@@ -290,6 +290,10 @@ class DiffusionPolicy(TensorDictModuleBase):
         proprio = self.proprio_normalizer.normalize(
             tensordict.get(self.proprio_key).to(torch.float32)
         )
+        if self.training and self.config.proprio_noise > 0:
+            # train-time only: the hand's position no longer tells which demonstration
+            # (hence which target) a window comes from (docs/policy.md)
+            proprio = proprio + self.config.proprio_noise * torch.randn_like(proprio)
         return self.obs_encoder(proprio, rgb=rgb, points=points, depth=depth)
 
     def predict_noise(

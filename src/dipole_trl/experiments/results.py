@@ -54,6 +54,8 @@ SETTING_FIELDS = (
     "policy.n_obs_steps",
     "policy.horizon",
     "policy.n_action_steps",
+    "policy.crop_size",
+    "policy.proprio_noise",
 )
 
 
