@@ -9,7 +9,8 @@ Usage::
 Each episode ``k`` of the dataset is replayed in the environment with the same layout
 (the generator's ``seed`` and the episode's ``attempt``): the observations at reset are
 the demonstration's own. The policy acts closed loop, executing ``n_action_steps`` of
-each chunk. Per episode it prints whether and when the policy succeeds, how far its hand
+each chunk (after the demonstration's own first ``--demo-steps`` actions, if given: does
+the policy pick once it is started on the demonstrated path?). Per episode it prints whether and when the policy succeeds, how far its hand
 is from the demonstration's hand at the same step (mean over the demonstration's
 length), and the share of executed positions pinned at the edge of the action range
 (where the sampler clips ``[-1, 1]``). ``--trace k`` prints episode ``k`` step by step, and
@@ -34,7 +35,7 @@ from dipole_trl.data import DemonstrationBuffer, read_metadata
 from dipole_trl.envs import make_env
 
 
-def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
+def rollout(policy, env, demo, *, max_steps: int, trace: bool, demo_steps: int = 0) -> dict:
     to, ta = policy.n_obs_steps, policy.n_action_steps
     obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
     lo = policy.action_normalizer.unnormalize(-torch.ones(policy.action_dim))[:3]
@@ -44,11 +45,12 @@ def rollout(policy, env, demo, *, max_steps: int, trace: bool) -> dict:
     gaps, pinned, success_step = [], 0, None
     path, demo_path = [], []  # [t, 3] hand and demonstrated hand positions
     for t in range(max_steps):
-        if t % ta == 0:
+        j = t - demo_steps  # the policy's step; before 0, the demonstration acts
+        if j >= 0 and j % ta == 0:
             obs = torch.stack(list(history)).unsqueeze(0)
             obs = TensorDict({k: obs[k] for k in obs_keys}, batch_size=[1])
             chunk = policy(obs)[keys.ACTION_CHUNK_KEY][0]
-        action = chunk[t % ta]
+        action = demo[keys.ACTION_KEY][t] if j < 0 else chunk[j % ta]
         pinned += int(
             ((action[:3] - lo).abs() < 1e-3).any() or ((action[:3] - hi).abs() < 1e-3).any()
         )
@@ -113,6 +115,12 @@ def main() -> None:
     parser.add_argument("--trace", type=int, nargs="*", default=[], help="episodes to print")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--plot", default=None, help="PNG of the --trace episodes' hand paths")
+    parser.add_argument(
+        "--demo-steps",
+        type=int,
+        default=0,
+        help="execute the demonstration's first K actions, then the policy's (0: policy only)",
+    )
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     torch.set_num_threads(args.threads)
@@ -137,7 +145,14 @@ def main() -> None:
             variant=info["variant"],
         )
         demo = buffer.episode(e)
-        r = rollout(policy, env, demo, max_steps=info["max_steps"], trace=e in args.trace)
+        r = rollout(
+            policy,
+            env,
+            demo,
+            max_steps=info["max_steps"],
+            trace=e in args.trace,
+            demo_steps=min(args.demo_steps, len(demo)),
+        )
         results.append(r)
         if e in args.trace:
             traced[e] = r
