@@ -18,32 +18,35 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
+from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 
 from dipole_trl import keys
-from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer
+
+sys.path.insert(0, str(Path(__file__).parent))  # bench/_checkpoint_data.py, also by path
+from _checkpoint_data import (  # noqa: E402
+    add_checkpoint_args,
+    load_checkpoint_and_data,
+    observation_window,
+)
 
 
 def chunk_errors(
     policy, buffer: DemonstrationBuffer, episodes: int, starts=(1, 9, 17, 25)
 ) -> dict[int, list[float]]:
     """``{start step: [mean miss (m) of each window starting there]}``."""
-    to, ta = policy.n_obs_steps, policy.n_action_steps
-    obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
+    ta = policy.n_action_steps
     errors = {t: [] for t in starts}
     for e in range(0, min(episodes, len(buffer.episodes)), 2):
         ep = buffer.episode(e)
         for t in starts:
             if t + ta > len(ep):
                 continue
-            # the history before step 0 repeats the first frame, as in training (data/buffer.py)
-            steps = torch.arange(t - to + 1, t + 1).clamp(min=0)
-            obs = TensorDict({k: ep[k][steps].unsqueeze(0) for k in obs_keys}, batch_size=[1])
             torch.manual_seed(0)
-            chunk = policy(obs)[keys.ACTION_CHUNK_KEY][0, :, :3]
+            chunk = policy(observation_window(policy, ep, t))[keys.ACTION_CHUNK_KEY][0, :, :3]
             true = ep[keys.ACTION_KEY][t : t + ta, :3]
             errors[t].append((chunk - true).norm(dim=-1).mean().item())
     return errors
@@ -51,8 +54,7 @@ def chunk_errors(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoint")
-    parser.add_argument("data", help="the demonstration dataset the checkpoint was trained on")
+    add_checkpoint_args(parser)
     parser.add_argument(
         "--samplers", nargs="+", default=["ddpm:100", "ddpm:25", "ddim:10", "ddim:100"]
     )
@@ -60,13 +62,8 @@ def main() -> None:
     parser.add_argument(
         "--starts", type=int, nargs="+", default=[1, 9, 17, 25], help="window start steps"
     )
-    parser.add_argument("--raw", action="store_true", help="trained weights instead of the EMA")
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    policy = load_policy(args.checkpoint, ema=not args.raw)
-    buffer = DemonstrationBuffer(args.data, horizon=1)
-    print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
+    policy, buffer = load_checkpoint_and_data(args)
     print("| sampler | steps | window start | windows | mean miss (cm) | median (cm) |")
     print("|---|---:|---|---:|---:|---:|")
     for item in args.samplers:

@@ -27,13 +27,21 @@ repeat. ``docs/results.md`` ("The pick task") reads these figures.
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 
 from dipole_trl import keys
-from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer
+
+sys.path.insert(0, str(Path(__file__).parent))  # bench/_checkpoint_data.py, also by path
+from _checkpoint_data import (  # noqa: E402
+    add_checkpoint_args,
+    load_checkpoint_and_data,
+    observation_keys,
+    observation_window,
+)
 
 
 def merge_clouds(low: torch.Tensor, high: torch.Tensor, height: float) -> torch.Tensor:
@@ -47,68 +55,46 @@ def merge_clouds(low: torch.Tensor, high: torch.Tensor, height: float) -> torch.
 
 def swap_rows(policy, buffer: DemonstrationBuffer, *, step: int, pairs: int, height: float):
     """``{cue: [(distance to a's path, distance to b's path) per pair]}`` in metres."""
-    to, ta = policy.n_obs_steps, policy.n_action_steps
-    obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
-    cues = ["none", "proprio"]
-    if keys.RGB_KEY in obs_keys:
-        cues.append("rgb")
-    if keys.POINT_CLOUD_KEY in obs_keys:
-        cues += ["cloud", "cloud objects", "cloud gripper"]
-    rows = {cue: [] for cue in cues}
+    ta, read = policy.n_action_steps, observation_keys(policy)
+    whole = {"proprio": keys.PROPRIO_KEY}  # cue -> the key taken whole from b
+    if keys.RGB_KEY in read:
+        whole["rgb"] = keys.RGB_KEY
+    split = {}  # cue -> whether the scene (else the gripper) comes from b
+    if keys.POINT_CLOUD_KEY in read:
+        whole["cloud"] = keys.POINT_CLOUD_KEY
+        split = {"cloud objects": True, "cloud gripper": False}
+    rows = {cue: [] for cue in ["none", *whole, *split]}
     for e in range(0, 2 * pairs, 2):
         if e + 1 >= len(buffer.episodes):
             break
         a, b = buffer.episode(e), buffer.episode(e + 1)
         if step + ta > min(len(a), len(b)):
             continue
-        steps = torch.arange(step - to + 1, step + 1).clamp(min=0)  # history as in training
+        obs_a, obs_b = observation_window(policy, a, step), observation_window(policy, b, step)
         end_a, end_b = a[keys.ACTION_KEY][step + ta - 1, :3], b[keys.ACTION_KEY][step + ta - 1, :3]
-        for cue in cues:
-            obs = {k: a[k][steps] for k in obs_keys}
-            if cue in ("proprio", "rgb", "cloud"):
-                key = {"proprio": keys.PROPRIO_KEY, "rgb": keys.RGB_KEY}.get(
-                    cue, keys.POINT_CLOUD_KEY
-                )
-                obs[key] = b[key][steps]
-            elif cue == "cloud objects":
-                obs[keys.POINT_CLOUD_KEY] = torch.stack(
-                    [
-                        merge_clouds(pb, pa, height)
-                        for pa, pb in zip(
-                            a[keys.POINT_CLOUD_KEY][steps], b[keys.POINT_CLOUD_KEY][steps]
-                        )
-                    ]
-                )
-            elif cue == "cloud gripper":
-                obs[keys.POINT_CLOUD_KEY] = torch.stack(
-                    [
-                        merge_clouds(pa, pb, height)
-                        for pa, pb in zip(
-                            a[keys.POINT_CLOUD_KEY][steps], b[keys.POINT_CLOUD_KEY][steps]
-                        )
-                    ]
-                )
+        for cue in rows:
+            obs = obs_a.clone()
+            if cue in whole:
+                obs[whole[cue]] = obs_b[whole[cue]]
+            elif cue in split:
+                clouds = obs_a[keys.POINT_CLOUD_KEY][0], obs_b[keys.POINT_CLOUD_KEY][0]
+                scene, gripper = clouds[::-1] if split[cue] else clouds
+                merged = [merge_clouds(s, g, height) for s, g in zip(scene, gripper)]
+                obs[keys.POINT_CLOUD_KEY] = torch.stack(merged).unsqueeze(0)
             torch.manual_seed(0)
-            td = TensorDict({k: v.unsqueeze(0) for k, v in obs.items()}, batch_size=[1])
-            end = policy(td)[keys.ACTION_CHUNK_KEY][0, ta - 1, :3]
+            end = policy(obs)[keys.ACTION_CHUNK_KEY][0, ta - 1, :3]
             rows[cue].append(((end - end_a).norm().item(), (end - end_b).norm().item()))
     return rows
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoint")
-    parser.add_argument("data", help="the demonstration dataset the checkpoint was trained on")
+    add_checkpoint_args(parser)
     parser.add_argument("--steps", type=int, nargs="+", default=[0, 4])
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--split-height", type=float, default=0.88, help="metres, world z")
-    parser.add_argument("--raw", action="store_true", help="trained weights instead of the EMA")
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    policy = load_policy(args.checkpoint, ema=not args.raw)
-    buffer = DemonstrationBuffer(args.data, horizon=1)
-    print(f"checkpoint {args.checkpoint} ({'raw' if args.raw else 'EMA'}), data {args.data}\n")
+    policy, buffer = load_checkpoint_and_data(args)
     print("| step | cue taken from demonstration b | pairs | to a's path (cm) | to b's path (cm) |")
     print("|---:|---|---:|---:|---:|")
     for step in args.steps:
