@@ -366,6 +366,38 @@ def test_the_speed_limit_leaves_the_experts_untouched(task, level):
         assert abs(abs(np.dot(env.data.mocap_quat[env._mocap], q)) - 1) < 1e-9
 
 
+def test_pick_tasks_jitter_the_home_and_keep_each_seeds_layout():
+    """Pick-and-place tasks (benchmark version 3) start the hand from a home drawn per
+    episode inside HOME_JITTER; the draw has its own stream, so layouts are unchanged."""
+    from dipole_trl.envs.make import benchmark_version_of
+    from dipole_trl.envs.tasks.close_box import CloseBoxEnv
+    from dipole_trl.envs.tasks.pick_place import PickSoupEnv
+
+    sim = PickSoupEnv("L0", "iid", render=False)
+    homes, layouts = [], []
+    for seed in range(40):
+        sim.reset(seed)
+        homes.append(sim.data.mocap_pos[sim._mocap].copy())
+        layouts.append(sim.body_pose_table("target")[0])
+    homes = np.array(homes)
+    centre = np.array([*sim.HOME[:2], sim.HOME[2] + TABLE_HEIGHT])
+    jitter = np.array(sim.HOME_JITTER)
+    assert np.all(np.abs(homes - centre) <= jitter + 1e-9)
+    # the draws fill the box: each axis spans most of its width, and differ per seed
+    assert np.all(homes.max(0) - homes.min(0) > 1.5 * jitter)
+    assert sim.BENCHMARK_VERSION == 3 and benchmark_version_of("pick_soup") == 3
+    sim.HOME_JITTER = (0.0, 0.0, 0.0)  # the fixed home of version 2: the same layouts
+    for seed in range(5):
+        sim.reset(seed)
+        assert np.allclose(sim.data.mocap_pos[sim._mocap], centre)
+        assert np.allclose(sim.body_pose_table("target")[0], layouts[seed], atol=1e-6)
+    sim.close()
+    box = CloseBoxEnv("L0", "iid", render=False)
+    box.reset(0)
+    assert np.allclose(box.data.mocap_pos[box._mocap], centre) and box.BENCHMARK_VERSION == 2
+    box.close()
+
+
 # ---------------------------------------------------------------------- specs, batching
 def test_check_env_specs_single_and_serial():
     check_env_specs(make_env("close_box", "L1", image_size=32, num_points=64, seed=0))

@@ -16,6 +16,7 @@ from dipole_trl.experiments.tables import (
     coefficient_of_variation,
     load_results,
     main,
+    render_markdown,
     wilson_interval,
 )
 
@@ -225,15 +226,28 @@ def test_pretrained_cells_are_their_own_column(grid):
 
 
 def test_mixed_versions_and_presets_are_refused(grid):
+    _write(grid, "rgb_resnet18", "stack_cube", "L1", (1, 1), version=1)
     _write(grid, "dipole", "stack_cube", "L1", (1, 1), version=2)
     cells, _ = load_results(grid)
-    with pytest.raises(ValueError, match="benchmark_version"):
+    with pytest.raises(ValueError, match="benchmark_version of task 'stack_cube'.*2 in"):
         build_tables(cells)
     (grid / "dipole-False" / "stack_cube" / "L1" / "42" / "results.json").unlink()
+    (grid / "rgb_resnet18-False" / "stack_cube" / "L1" / "42" / "results.json").unlink()
     _write(grid, "dipole", "stack_cube", "L1", (1, 1), preset="paper")
     cells, _ = load_results(grid)
     with pytest.raises(ValueError, match="preset.*'paper'"):
         build_tables(cells)
+
+
+def test_each_task_may_have_its_own_benchmark_version(grid):
+    # the pick tasks moved to version 3 while close_box stayed at its version
+    for model in ("dipole", "rgb_resnet18", "pc_dp3"):
+        (grid / f"{model}-False" / "pick_tomato" / "L1" / "42" / "results.json").unlink()
+        _write(grid, model, "pick_tomato", "L1", (1, 0), blind=(0, 0), version=3)
+    cells, _ = load_results(grid)
+    tables = build_tables(cells)
+    text = render_markdown(tables, cells, [])
+    assert "benchmark_version 1 (close_box), 3 (pick_tomato)" in text
 
 
 def test_duplicate_cell_is_refused(grid):

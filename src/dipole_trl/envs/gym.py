@@ -1,4 +1,7 @@
-"""Gymnasium registration of the benchmark: ``dipole_trl/<Task>-<Level>-<Split>-v2``.
+"""Gymnasium registration of the benchmark: ``dipole_trl/<Task>-<Level>-<Split>-v<N>``.
+
+``N`` is the task's benchmark version (:func:`~dipole_trl.envs.make.benchmark_version_of`):
+2 for ``CloseBox`` and ``StackCube``, 3 for the pick-and-place tasks.
 
 Importing :mod:`dipole_trl.envs` registers 36 ids: ``<Task>`` in ``CloseBox``,
 ``StackCube``, ``PickSoup``, ``PickButter``, ``PickJuice``, ``PickTomato``; ``<Level>`` in
@@ -27,19 +30,18 @@ import gymnasium
 import numpy as np
 
 from dipole_trl.envs.core import EpisodeStream
-from dipole_trl.envs.make import TASKS, make_sim
+from dipole_trl.envs.make import TASKS, benchmark_version_of, make_sim
 from dipole_trl.envs.observation import ObservationBuilder
 from dipole_trl.envs.options import EnvOptions
 from dipole_trl.envs.randomization import LEVELS, SPLITS
-from dipole_trl.envs.tabletop import BENCHMARK_VERSION
 
 __all__ = ["SimGymEnv", "TabletopGymEnv", "gym_id", "register_envs", "GYM_IDS"]
 
 
 def gym_id(task: str, level: str, split: str) -> str:
-    """``gym_id("pick_soup", "L1", "ood")`` -> ``"dipole_trl/PickSoup-L1-OOD-v2"``."""
+    """``gym_id("pick_soup", "L1", "ood")`` -> ``"dipole_trl/PickSoup-L1-OOD-v3"``."""
     camel = "".join(part.capitalize() for part in task.split("_"))
-    return f"dipole_trl/{camel}-{level}-{split.upper()}-v{BENCHMARK_VERSION}"
+    return f"dipole_trl/{camel}-{level}-{split.upper()}-v{benchmark_version_of(task)}"
 
 
 class SimGymEnv(gymnasium.Env):

@@ -55,6 +55,10 @@ logger = logging.getLogger(__name__)
 # camera / specular pools hold out their extremes and table yaw an arc; the pick tasks'
 # distractors always draw training cells; observations and demonstrations carry
 # ("observation", "point_color").
+# 3 (pick-and-place tasks only; the others stay at 2): the hand starts from a home pose
+# jittered per episode (TabletopSim.HOME_JITTER). Each task records its own version
+# (its class's BENCHMARK_VERSION); this constant is the version of the tasks that keep
+# the common default.
 BENCHMARK_VERSION = 2
 
 # Zero-shot variants (the paper's Table 5); receptacle swaps apply to pick-and-place tasks.
@@ -112,6 +116,11 @@ class TabletopSim:
     # table, so it does not turn with the table's yaw; it waits behind and above the
     # workspace, out of the way of the camera.
     HOME: tuple[float, float, float] = (0.0, 0.2, 0.42)
+    # Half-widths (metres, world x y z) of the uniform box the home is drawn from per
+    # episode, as robosuite / LIBERO add noise to the arm's initial joints. Zero keeps one
+    # fixed home: then every demonstration's hand passes through positions that name its
+    # layout, and a policy can follow the hand instead of reading the scene.
+    HOME_JITTER: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # Placement of the task's main object (split by cell) and the zero-shot unseen region.
     PLACEMENT: CellPool | None = None
     UNSEEN: tuple[tuple[float, ...], tuple[float, ...]] | None = None
@@ -328,8 +337,20 @@ class TabletopSim:
             self.model.light_diffuse[0] = rgb
             self.model.light_diffuse[1] = np.asarray(rgb) * 0.5
 
-    def _home_gripper(self) -> None:
+    def home_position(self, episode_seed: int) -> np.ndarray:
+        """The hand's start (world frame, metres) in the episode of ``episode_seed``.
+
+        Drawn from its own stream of the seed, so that jittering the home leaves every
+        layout of the seed as it was.
+        """
         home = np.array([self.HOME[0], self.HOME[1], TABLE_HEIGHT + self.HOME[2]])
+        jitter = np.asarray(self.HOME_JITTER, dtype=np.float64)
+        if jitter.any():
+            rng = np.random.default_rng([int(episode_seed), 1])
+            home = home + rng.uniform(-jitter, jitter)
+        return home
+
+    def _home_gripper(self, home: np.ndarray) -> None:
         quat = yaw_quat(0.0)
         self.data.mocap_pos[self._mocap] = home
         self.data.mocap_quat[self._mocap] = quat
@@ -350,8 +371,9 @@ class TabletopSim:
         mujoco.mj_resetData(self.model, self.data)
         self._apply_scene(rng)
         region = "unseen" if self.variant == "unseen_region" else self.split
+        home = self.home_position(episode_seed)
         for _ in range(50):
-            self._home_gripper()
+            self._home_gripper(home)
             self._place(rng, region)
             mujoco.mj_forward(self.model, self.data)
             bad = self.penetrations()

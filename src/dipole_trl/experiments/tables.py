@@ -511,6 +511,14 @@ def _markdown(table: ResultTable) -> str:
     return "\n".join(lines)
 
 
+def _versions(cells: Sequence[Cell]) -> str:
+    """``"2"`` where every task has one version, else ``"2 (close_box), 3 (pick_soup)"``."""
+    by_task = {c.task: c.benchmark_version for c in cells}
+    if len(set(map(str, by_task.values()))) == 1:
+        return str(next(iter(by_task.values())))
+    return ", ".join(f"{v} ({t})" for t, v in sorted(by_task.items()))
+
+
 def render_markdown(
     tables: Sequence[ResultTable],
     cells: Sequence[Cell],
@@ -525,7 +533,7 @@ def render_markdown(
         "",
         f"Generated from {len(cells)} `results.json` cells"
         + (f" by `{command}`" if command else "")
-        + f"; benchmark_version {cells[0].benchmark_version}, preset `{cells[0].preset}`.",
+        + f"; benchmark_version {_versions(cells)}, preset `{cells[0].preset}`.",
         "Each entry: success rate (successes/trials) [95 % Wilson interval], pooled over the "
         "rows it covers (rows with a zero-shot variant or a masked modality are left out). "
         "`missing`: no result covers the cell (never read as 0). Blind replay does not depend "

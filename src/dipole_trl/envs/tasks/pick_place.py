@@ -102,6 +102,11 @@ class PickPlaceEnv(TabletopSim):
     """
 
     MAX_STEPS = 160
+    # Benchmark version 3: the home is jittered. With one fixed home the hand's position
+    # after the first step says which object is the target (docs/results.md, "The pick
+    # task"), so only the first window taught the policies to find it in the scene.
+    BENCHMARK_VERSION = 3
+    HOME_JITTER = (0.15, 0.08, 0.05)
     TARGET: tuple[str, str] = ("can", "red")
     SAME_SHAPE_COLOURS: tuple[str, str] = ("blue", "green")
     SAME_COLOUR_SHAPES: tuple[str, str] = ("carton", "bar")
