@@ -8,7 +8,9 @@ Usage::
 For pairs of demonstrations ``(a, b)`` (episodes 0 and 1, 2 and 3, ...) at step ``t``, the
 policy sees ``a``'s observation with one cue taken from ``b``:
 
-- ``proprio``: ``b``'s proprioception;
+- ``proprio``: ``b``'s proprioception; with the tabletop benchmark's 9-d layout also
+  ``proprio position``, ``proprio orientation`` and ``proprio fingers``, one part of it
+  each;
 - ``rgb``: ``b``'s image (models with an RGB encoder);
 - ``cloud``: ``b``'s whole point cloud;
 - ``cloud objects``: ``b``'s points at or below ``--split-height`` (the scene: table,
@@ -53,15 +55,21 @@ def merge_clouds(low: torch.Tensor, high: torch.Tensor, height: float) -> torch.
     return points[order.repeat(n // len(order) + 1)[:n]]
 
 
+# The parts of the benchmark's 9-d proprioception (TabletopSim.PROPRIO_DOC), swapped alone.
+TABLETOP_PROPRIO = {"position": slice(0, 3), "orientation": slice(3, 7), "fingers": slice(7, 9)}
+
+
 def swap_rows(policy, buffer: DemonstrationBuffer, *, step: int, pairs: int, height: float):
     """``{cue: [(distance to a's path, distance to b's path) per pair]}`` in metres."""
     ta, read = policy.n_action_steps, observation_keys(policy)
-    whole = {"proprio": keys.PROPRIO_KEY}  # cue -> the key taken whole from b
+    whole = {"proprio": (keys.PROPRIO_KEY, slice(None))}  # cue -> what is taken from b
+    if buffer.episode(0)[keys.PROPRIO_KEY].shape[-1] == 9:
+        whole |= {f"proprio {part}": (keys.PROPRIO_KEY, s) for part, s in TABLETOP_PROPRIO.items()}
     if keys.RGB_KEY in read:
-        whole["rgb"] = keys.RGB_KEY
+        whole["rgb"] = (keys.RGB_KEY, slice(None))
     split = {}  # cue -> whether the scene (else the gripper) comes from b
     if keys.POINT_CLOUD_KEY in read:
-        whole["cloud"] = keys.POINT_CLOUD_KEY
+        whole["cloud"] = (keys.POINT_CLOUD_KEY, slice(None))
         split = {"cloud objects": True, "cloud gripper": False}
     rows = {cue: [] for cue in ["none", *whole, *split]}
     for e in range(0, 2 * pairs, 2):
@@ -75,7 +83,8 @@ def swap_rows(policy, buffer: DemonstrationBuffer, *, step: int, pairs: int, hei
         for cue in rows:
             obs = obs_a.clone()
             if cue in whole:
-                obs[whole[cue]] = obs_b[whole[cue]]
+                key, part = whole[cue]
+                obs[key][..., part] = obs_b[key][..., part]
             elif cue in split:
                 clouds = obs_a[keys.POINT_CLOUD_KEY][0], obs_b[keys.POINT_CLOUD_KEY][0]
                 scene, gripper = clouds[::-1] if split[cue] else clouds

@@ -82,12 +82,21 @@ def test_each_cue_moves_only_the_policy_that_reads_it():
     rows_of = _cue_swap().swap_rows
     buffer = _Buffer([_episode(0.0), _episode(0.3), _episode(0.1), _episode(-0.2)])
     for reads, moved in (
-        ("proprio", {"proprio"}),
+        ("proprio", {"proprio", "proprio position"}),  # the fake policy reads the position
         ("scene", {"cloud", "cloud objects"}),
         ("gripper", {"cloud", "cloud gripper"}),
     ):
         rows = rows_of(_Policy(reads), buffer, step=2, pairs=2, height=0.88)
-        assert list(rows) == ["none", "proprio", "cloud", "cloud objects", "cloud gripper"]
+        assert list(rows) == [
+            "none",
+            "proprio",
+            "proprio position",
+            "proprio orientation",
+            "proprio fingers",
+            "cloud",
+            "cloud objects",
+            "cloud gripper",
+        ]
         for cue, dists in rows.items():
             assert len(dists) == 2
             if cue in moved:
