@@ -2,7 +2,7 @@
 
 Usage::
 
-    python bench/cue_swap.py runs/pick/checkpoint.pt data/pick_soup-L0-96px-512pts-seed42-v2
+    python bench/cue_swap.py runs/pick/checkpoint.pt data/pick_soup-L0-96px-512pts-seed42-v3
     python bench/cue_swap.py CKPT DATA --steps 0 4 --pairs 8 --split-height 0.88
 
 For pairs of demonstrations ``(a, b)`` (episodes 0 and 1, 2 and 3, ...) at step ``t``, the
@@ -36,6 +36,7 @@ import torch
 
 from dipole_trl import keys
 from dipole_trl.data import DemonstrationBuffer
+from dipole_trl.envs.tabletop import TabletopSim
 
 sys.path.insert(0, str(Path(__file__).parent))  # bench/_checkpoint_data.py, also by path
 from _checkpoint_data import (  # noqa: E402
@@ -63,7 +64,7 @@ def swap_rows(policy, buffer: DemonstrationBuffer, *, step: int, pairs: int, hei
     """``{cue: [(distance to a's path, distance to b's path) per pair]}`` in metres."""
     ta, read = policy.n_action_steps, observation_keys(policy)
     whole = {"proprio": (keys.PROPRIO_KEY, slice(None))}  # cue -> what is taken from b
-    if buffer.episode(0)[keys.PROPRIO_KEY].shape[-1] == 9:
+    if buffer.episode(0)[keys.PROPRIO_KEY].shape[-1] == TabletopSim.proprio_dim:
         whole |= {f"proprio {part}": (keys.PROPRIO_KEY, s) for part, s in TABLETOP_PROPRIO.items()}
     if keys.RGB_KEY in read:
         whole["rgb"] = (keys.RGB_KEY, slice(None))

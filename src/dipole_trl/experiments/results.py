@@ -242,19 +242,24 @@ def load_results(root: str | os.PathLike) -> tuple[list[Cell], list[tuple[Path, 
     return cells, skipped
 
 
+def _version_field(task: str) -> str:
+    """The name under which a cell's version is compared: each task has its own."""
+    return f"benchmark_version of task {task!r}"
+
+
 def check_consistent(cells: Sequence[Cell]) -> None:
     """Refuses cells of different ``benchmark_version`` (within a task: each task has its
     own version), ``preset`` or training setting (:data:`SETTING_FIELDS`, for the cells
     whose file records it); names the field."""
     recorded = [  # per cell: the fields it records, and its file
         (
-            {f"benchmark_version of task {c.task!r}": c.benchmark_version, "preset": c.preset}
+            {_version_field(c.task): c.benchmark_version, "preset": c.preset}
             | {f"config.{k}": v for k, v in c.setting.items()},
             c.path,
         )
         for c in cells
     ]
-    versions = sorted({f"benchmark_version of task {c.task!r}" for c in cells})
+    versions = sorted({_version_field(c.task) for c in cells})
     for name in (*versions, "preset", *(f"config.{n}" for n in SETTING_FIELDS)):
         values: dict[str, tuple[Any, Path]] = {}  # JSON spelling (lists hash) -> (value, a file)
         for fields, path in recorded:
