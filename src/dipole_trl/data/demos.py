@@ -19,17 +19,27 @@ logger = logging.getLogger(__name__)
 
 
 def dataset_dir(
-    root: str | os.PathLike, task: str, level: str, *, image_size: int, num_points: int, seed: int
+    root: str | os.PathLike,
+    task: str,
+    level: str,
+    *,
+    image_size: int,
+    num_points: int,
+    seed: int,
+    dart_noise: float = 0.0,
 ) -> Path:
-    """``root/<task>-<level>-<S>px-<N>pts-seed<seed>-v<benchmark version>``.
+    """``root/<task>-<level>-<S>px-<N>pts-seed<seed>-v<benchmark version>[-dart<sigma>]``.
 
     The benchmark version is part of the name, so that demonstrations of an older
-    benchmark are never mixed into a run of a newer one.
+    benchmark are never mixed into a run of a newer one; so is a DART noise (``-dart5mm``
+    for ``dart_noise=0.005``), so that perturbed and clean demonstrations never mix.
     """
     from dipole_trl.envs.make import benchmark_version_of
 
     version = benchmark_version_of(task)
     name = f"{task}-{level}-{image_size}px-{num_points}pts-seed{seed}-v{version}"
+    if dart_noise > 0.0:
+        name += f"-dart{dart_noise * 1000:g}mm"
     return Path(root) / name
 
 
@@ -44,13 +54,23 @@ def ensure_demonstrations(
     seed: int = 42,
     workers: int = 1,
     progress: bool = True,
+    dart_noise: float = 0.0,
 ) -> Path:
     """The dataset directory of a cell holding at least ``num_episodes`` expert episodes.
 
     Episodes are those of the demonstration stream ``seed`` (the seed rule of
     :mod:`dipole_trl.evaluation.suite`); missing ones are generated, stored ones kept.
+    ``dart_noise > 0`` generates them with DART noise (:mod:`dipole_trl.data.dart`).
     """
-    path = dataset_dir(root, task, level, image_size=image_size, num_points=num_points, seed=seed)
+    path = dataset_dir(
+        root,
+        task,
+        level,
+        image_size=image_size,
+        num_points=num_points,
+        seed=seed,
+        dart_noise=dart_noise,
+    )
     have = read_metadata(path)["num_episodes"] if (path / METADATA_FILE).exists() else 0
     if have < num_episodes:
         from dipole_trl.data.generate import generate
@@ -65,6 +85,7 @@ def ensure_demonstrations(
             image_size=image_size,
             num_points=num_points,
             progress=progress,
+            dart_noise=dart_noise,
         )
         logger.info("generated demonstrations %s", summary)
     return path

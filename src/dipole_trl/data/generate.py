@@ -3,7 +3,8 @@
 Usage::
 
     python -m dipole_trl.data.generate --task close_box --level L0 --episodes 100 \\
-        --out data/close_box_L0 [--split iid] [--workers 2] [--image-size 256] [--num-points 4096]
+        --out data/close_box_L0 [--split iid] [--workers 2] [--image-size 256] [--num-points 4096] \
+        [--dart-noise 0.005]
 
 The expert's action is an observation of the env (``make_env(..., expert=True)`` adds
 ``"expert_action"``), so the policy of the collector only copies it to ``"action"``
@@ -16,6 +17,10 @@ After an interruption the same command resumes after the last stored attempt: no
 is written twice and the dataset equals an uninterrupted run's. The last line printed is
 one JSON object: ``{"task", "level", "split", "episodes", "attempts", "successes", ...}``
 (``episodes`` in the dataset, ``attempts`` / ``successes`` of this run).
+
+``--dart-noise SIGMA`` (metres) perturbs the expert's execution and stores its corrective
+labels (DART, :mod:`dipole_trl.data.dart`); the metadata records ``dart_noise``, and a
+dataset is never resumed with another value.
 
 It runs on any task of :func:`dipole_trl.envs.make_env`, MetaWorld's included
 (``--task metaworld/box-close``).
@@ -35,10 +40,12 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import StepCounter
 from torchrl.weight_update import SharedMemWeightSyncScheme
 from tqdm import tqdm
 
 from dipole_trl.data import DemonstrationWriter
+from dipole_trl.data.dart import DartExpertPolicy
 from dipole_trl.envs.core import episode_seed_of
 from dipole_trl.envs.make import TASKS, make_env, task_class
 from dipole_trl.envs.observation import EPISODE_KEY, EXPERT_ACTION_KEY
@@ -67,19 +74,32 @@ STORED_KEYS = (
     PROPRIO_KEY,
     ACTION_KEY,
 )
-"""What a stored step holds (benchmark version 2 added ``POINT_COLOR_KEY``)."""
+"""What a stored step holds (benchmark version 2 added ``POINT_COLOR_KEY``); its
+``ACTION_KEY`` is the expert's action at that step (the label, also under DART noise)."""
 
 
-def expert_policy() -> TensorDictModule:
-    """The collector's policy: the env's ``"expert_action"`` becomes ``"action"``."""
+def expert_policy(dart_noise: float = 0.0, seed: int = 0) -> TensorDictModule:
+    """The collector's policy: the env's ``"expert_action"`` becomes ``"action"``, with
+    DART noise on the executed position when ``dart_noise > 0``."""
+    if dart_noise > 0.0:
+        return DartExpertPolicy(dart_noise, seed)
     return TensorDictModule(torch.nn.Identity(), in_keys=[EXPERT_ACTION_KEY], out_keys=[ACTION_KEY])
 
 
 def _worker_env(threads: int | None, **kwargs):
-    """``make_env`` in a collector worker, with that process's torch threads set first."""
+    """``make_env`` (with a ``StepCounter`` for the DART noise) in a collector worker, with
+    that process's torch threads set first."""
     if threads is not None:
         torch.set_num_threads(threads)
-    return make_env(**kwargs)
+    env = make_env(**kwargs)
+    env.append_transform(StepCounter())
+    return env
+
+
+def _stored(episode: TensorDict) -> TensorDict:
+    """The stored keys of a finished episode, the expert's action as its ``"action"``."""
+    stored = episode.select(*STORED_KEYS)
+    return stored.set(ACTION_KEY, episode.get(EXPERT_ACTION_KEY))
 
 
 def _next_attempt(writer: DemonstrationWriter) -> int:
@@ -104,14 +124,20 @@ def generate(
     max_attempts: int | None = None,
     threads: int | None = 1,
     progress: bool = True,
+    dart_noise: float = 0.0,
 ) -> dict:
     """Fills ``out`` with ``episodes`` successful expert episodes; returns the summary dict.
+
+    ``dart_noise`` (metres, >= 0) is the standard deviation of the Gaussian noise added to
+    the executed position of each expert action (DART); the stored actions stay the
+    expert's labels.
 
     ``threads`` sets the torch threads of each worker process (``None``: leave them); the
     calling process is left alone (the command sets it with ``--threads``).
 
     Raises:
-        ValueError: unknown task, level or split; contradicting settings when resuming.
+        ValueError: unknown task, level or split; a negative ``dart_noise``;
+            contradicting settings when resuming.
         RuntimeError: ``max_attempts`` (default ``4 * episodes + 20``) ran out.
     """
     cls = task_class(task)
@@ -119,6 +145,8 @@ def generate(
         raise ValueError(
             f"level / split: got {level!r} / {split!r}, expected one of {LEVELS} / {SPLITS}"
         )
+    if not dart_noise >= 0.0:
+        raise ValueError(f"dart_noise: got {dart_noise!r}, expected a standard deviation >= 0")
     metadata = {
         "task": task,
         "benchmark_version": cls.BENCHMARK_VERSION,
@@ -135,6 +163,7 @@ def generate(
         "camera": cls.CAMERA_DOC,
         "workspace": [list(b) for b in cls.WORKSPACE],
         "episode_seed": "dipole_trl.envs.core.episode_seed_of(seed, attempt)",
+        "dart_noise": float(dart_noise),
     }
     writer = DemonstrationWriter(out, metadata=metadata)
     start_attempt = _next_attempt(writer)
@@ -173,13 +202,13 @@ def generate(
         frames_per_batch=frames * workers, total_frames=-1, auto_register_policy_transforms=False
     )
     if workers == 1:
-        collector = Collector(factories[0], expert_policy(), **kwargs)
+        collector = Collector(factories[0], expert_policy(dart_noise, seed), **kwargs)
     else:
         # The expert policy has no weights; opting in to TorchRL 0.16's atomic default
         # only silences the FutureWarning of every multi-worker run.
         schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
         collector = MultiSyncCollector(
-            factories, expert_policy(), weight_sync_schemes=schemes, **kwargs
+            factories, expert_policy(dart_noise, seed), weight_sync_schemes=schemes, **kwargs
         )
     bar = tqdm(
         total=episodes,
@@ -198,7 +227,7 @@ def generate(
                 if step["next", "done"].item():
                     steps = running.pop(attempt)
                     ok = bool(steps[-1]["next", "success"].item())
-                    finished[attempt] = torch.stack(steps).select(*STORED_KEYS) if ok else None
+                    finished[attempt] = _stored(torch.stack(steps)) if ok else None
             while expected in finished and writer.num_episodes < episodes:
                 episode = finished.pop(expected)
                 attempts += 1
@@ -242,6 +271,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--num-points", type=int, default=4096)
     parser.add_argument("--variant", default=None, help="zero-shot variant (default: none)")
     parser.add_argument(
+        "--dart-noise",
+        type=float,
+        default=0.0,
+        help="metres: Gaussian noise on the executed position of each expert action, the "
+        "expert's corrections stored as labels (DART; default 0: clean execution)",
+    )
+    parser.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -266,6 +302,7 @@ def main(argv: list[str] | None = None) -> None:
             num_points=args.num_points,
             variant=args.variant,
             threads=max(1, args.threads),
+            dart_noise=args.dart_noise,
         )
     except ValueError as err:
         parser.error(str(err))

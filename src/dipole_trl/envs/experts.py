@@ -7,6 +7,10 @@ towards the current waypoint at a bounded speed, turns the yaw at a bounded rate
 the finger targets, and advances once the hand itself is within ``tol`` of the waypoint
 and ``hold`` more steps have passed (or after ``timeout`` steps, so a stuck plan still
 ends). Action layout: ``[x, y, z, qw, qx, qy, qz, left, right]`` in the world frame.
+
+When the executed command differs from the expert's own (noise injected into its
+execution, DART: :mod:`dipole_trl.data.dart`), the expert continues from the executed
+one, so its next action is the correction back onto the plan.
 """
 
 from __future__ import annotations
@@ -71,12 +75,28 @@ class WaypointExpert:
         self.index = 0
         self._steps = 0
         self._held = 0
+        self.corrections = 0  # times the plan continued from a perturbed execution
 
     @property
     def done(self) -> bool:
         return self.index >= len(self.waypoints)
 
-    def act(self, hand_pos: np.ndarray) -> np.ndarray:
+    #: An executed command farther than this from the expert's own (metres) was perturbed:
+    #: the plan continues from it. Clean execution differs by float32 rounding only.
+    REPLAN_TOL = 1e-4
+
+    def act(self, hand_pos: np.ndarray, commanded_pos: np.ndarray | None = None) -> np.ndarray:
+        """The next action, given the hand's position [3] and the executed command [3].
+
+        ``commanded_pos`` (the commanded target the last action actually set; ``None``:
+        the expert's own) replaces the expert's target when they differ by more than
+        :attr:`REPLAN_TOL`, so a perturbed execution is corrected from where it went.
+        """
+        if commanded_pos is not None:
+            commanded = np.asarray(commanded_pos, float)
+            if np.linalg.norm(commanded - self.target) > self.REPLAN_TOL:
+                self.target = commanded.copy()
+                self.corrections += 1
         if not self.done:
             wp = self.waypoints[self.index]
             delta = np.asarray(wp.pos, float) - self.target

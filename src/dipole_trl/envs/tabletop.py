@@ -456,7 +456,8 @@ class TabletopSim:
             raise RuntimeError(
                 f"{self.TASK} was built with expert=False; pass expert=True to make_env"
             )
-        return self._expert.act(self.data.xpos[self._hand].copy())
+        commanded = self.data.mocap_pos[self._mocap].copy()  # what the last action set
+        return self._expert.act(self.data.xpos[self._hand].copy(), commanded)
 
     def observe(self) -> dict[str, np.ndarray]:
         """``proprio`` float32 [9] and, with a camera, ``rgb`` uint8 [H, W, 3], ``depth``

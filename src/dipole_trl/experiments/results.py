@@ -45,6 +45,7 @@ MASKED = (None, "none", "rgb", "point_cloud", "both")  # "none" is read as None
 #: ``--image-size 96`` is another setting, even though its ``preset`` still reads "quick".
 SETTING_FIELDS = (
     "num_demos",
+    "dart_noise",
     "batch_size",
     "num_epochs",
     "steps_per_epoch",
