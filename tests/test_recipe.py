@@ -217,6 +217,8 @@ def test_bad_flags_are_named():
     proc = _run(RECIPE, "--model", "dipole_no_dropout", "--dropout-p", "0.5", check=False)
     assert proc.returncode != 0 and "dropout_p: got 0.5" in proc.stderr
     assert "'dipole_no_dropout' model" in " ".join(proc.stderr.split())
+    proc = _run(RECIPE, "--dart-noise=-0.01", check=False)
+    assert proc.returncode != 0 and "--dart-noise: got -0.01, expected metres >= 0" in proc.stderr
 
 
 def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
@@ -283,6 +285,16 @@ def test_eval_splits_limit_the_evaluated_splits(data_dir, tmp_path):
     assert {r["policy"] for r in rows} == {"trained", "untrained", "blind"}
     bad = _smoke(tmp_path / "bad", data_dir, "--eval-splits", "test", check=False)
     assert bad.returncode != 0 and "eval-splits" in bad.stderr
+
+
+def test_dart_noise_reaches_the_demonstrations_and_the_results(data_dir, tmp_path):
+    out = tmp_path / "dart"
+    _smoke(out, data_dir, "--num-epochs", "1", "--eval-splits", "iid", "--no-eval-masked",
+           "--dart-noise", "0.005")  # fmt: skip
+    (dataset,) = data_dir.glob("*-dart5mm")
+    assert json.loads((dataset / "metadata.json").read_text())["info"]["dart_noise"] == 0.005
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["dart_noise"] == 0.005
 
 
 def test_a_pretrained_multimae_encoder_reaches_the_run_and_is_recorded(data_dir, tmp_path):
