@@ -39,6 +39,7 @@ def test_expert_continues_from_a_perturbed_command():
 def test_clean_execution_never_corrects(task):
     cls = task_class(task)
     sim = cls("L1", render=False, expert=True)
+    sim.EXPERT_FOLLOWS_EXECUTION = True  # as in DART data: it would correct any deviation
     sim.reset(episode_seed=episode_seed_of(42, 0))
     solved = False
     for _ in range(cls.MAX_STEPS):
@@ -85,6 +86,7 @@ def test_dart_demonstrations_store_the_experts_corrections(tmp_path):
         # visited state, and the executed command is the label plus that step's noise
         cls = task_class("close_box")
         sim = cls("L0", render=False, expert=True)
+        sim.EXPERT_FOLLOWS_EXECUTION = True
         sim.reset(episode_seed=episode_seed_of(seed, attempt))
         labels, off_plan = [], []
         for t in range(stored.shape[0]):

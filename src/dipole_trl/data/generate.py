@@ -86,12 +86,15 @@ def expert_policy(dart_noise: float = 0.0, seed: int = 0) -> TensorDictModule:
     return TensorDictModule(torch.nn.Identity(), in_keys=[EXPERT_ACTION_KEY], out_keys=[ACTION_KEY])
 
 
-def _worker_env(threads: int | None, **kwargs):
+def _worker_env(threads: int | None, dart: bool = False, **kwargs):
     """``make_env`` (with a ``StepCounter`` for the DART noise) in a collector worker, with
-    that process's torch threads set first."""
+    that process's torch threads set first; ``dart``: the expert follows the execution."""
     if threads is not None:
         torch.set_num_threads(threads)
     env = make_env(**kwargs)
+    sim = env.base_env.sim
+    if hasattr(sim, "EXPERT_FOLLOWS_EXECUTION"):
+        sim.EXPERT_FOLLOWS_EXECUTION = dart
     env.append_transform(StepCounter())
     return env
 
@@ -184,6 +187,7 @@ def generate(
         functools.partial(
             _worker_env,
             threads if workers > 1 else None,
+            dart_noise > 0.0,
             task=task,
             level=level,
             split=split,

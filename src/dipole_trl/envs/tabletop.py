@@ -111,6 +111,8 @@ class TabletopSim:
     # The arm's speed limits per control step (0.8 m/s and 5 rad/s at 20 Hz); every
     # expert moves slower (at most 0.03 m and 0.2 rad a step).
     MAX_TRANSLATION: float = 0.04
+    #: The expert continues from the executed command (DART demonstrations) when True.
+    EXPERT_FOLLOWS_EXECUTION: bool = False
     MAX_ROTATION: float = 0.25
     # Gripper start, world frame, metres above the table centre. The robot is not on the
     # table, so it does not turn with the table's yaw; it waits behind and above the
@@ -456,7 +458,11 @@ class TabletopSim:
             raise RuntimeError(
                 f"{self.TASK} was built with expert=False; pass expert=True to make_env"
             )
-        commanded = self.data.mocap_pos[self._mocap].copy()  # what the last action set
+        # DART data (dipole_trl.data.dart) sets EXPERT_FOLLOWS_EXECUTION: the expert then
+        # continues from what the last action set; evaluation oracles keep their own plan.
+        commanded = (
+            self.data.mocap_pos[self._mocap].copy() if self.EXPERT_FOLLOWS_EXECUTION else None
+        )
         return self._expert.act(self.data.xpos[self._hand].copy(), commanded)
 
     def observe(self) -> dict[str, np.ndarray]:
