@@ -3,7 +3,7 @@
 Usage::
 
     python -m dipole_trl.data.generate --task close_box --level L0 --episodes 100 \\
-        --out data/close_box_L0 [--split iid] [--workers 2] [--image-size 256] [--num-points 4096] \
+        --out data/close_box_L0 [--split iid] [--workers 2] [--image-size 256] [--num-points 4096] \\
         [--dart-noise 0.005]
 
 The expert's action is an observation of the env (``make_env(..., expert=True)`` adds
