@@ -10,6 +10,7 @@ Usage::
     # the recipe's quick preset exactly (its policy fields, batch 32, its precision):
     # the plain and the optimized training step, interleaved in one run
     python bench/bench_policy.py --compare-step quick --repeats 20
+    python bench/bench_policy.py --compare-step quick --repeats 20 --fp32-reference
 
 Prints markdown tables; the latest figures are kept in ``docs/performance.md``.
 Timings are medians over ``--repeats`` runs after one warm-up run.
@@ -190,6 +191,7 @@ def bench_preset(
 
 #: The step's forms: (label, channels-last ResNet, fused AdamW). The first is the step as
 #: it was before the speed work, the last the library default.
+FP32_REFERENCE = "plain, fp32 (reference)"
 STEP_FORMS = (
     ("plain (NCHW, AdamW loop)", False, False),
     ("fused AdamW only", False, True),
@@ -225,8 +227,12 @@ def make_training_step(policy, batch, *, channels_last: bool, fused: bool, amp, 
     return step
 
 
-def compare_step(name: str, repeats: int) -> None:
-    """The step's four forms (:data:`STEP_FORMS`) of a recipe preset, interleaved, same batch."""
+def compare_step(name: str, repeats: int, fp32_reference: bool = False) -> None:
+    """The step's four forms (:data:`STEP_FORMS`) of a recipe preset, interleaved, same batch.
+
+    ``fp32_reference`` adds the plain step in fp32, whatever the preset's precision
+    resolves to here: what the library ran on this CPU before ``auto`` chose bf16 for it.
+    """
     (policy_fields, run_fields), Config = recipe_preset(name)
     batch_size = run_fields.get("batch_size", Config.batch_size)
     precision = run_fields.get("precision", Config.precision)
@@ -234,7 +240,10 @@ def compare_step(name: str, repeats: int) -> None:
     amp = autocast_dtype(precision, "cpu")
     fields = preset_policy_fields(name, "dipole")
     steps = {}
-    for label, channels_last, fused in STEP_FORMS:
+    forms = [(label, channels_last, fused, amp) for label, channels_last, fused in STEP_FORMS]
+    if fp32_reference and amp is not None:
+        forms.insert(0, (FP32_REFERENCE, False, False, None))
+    for label, channels_last, fused, form_amp in forms:
         torch.manual_seed(42)
         policy = build_policy(dict(model="dipole", action_dim=10, proprio_dim=10, **fields))
         policy.train()
@@ -244,7 +253,7 @@ def compare_step(name: str, repeats: int) -> None:
             batch,
             channels_last=channels_last,
             fused=fused,
-            amp=amp,
+            amp=form_amp,
             lr=lr,
             steps=10 * repeats,
         )
@@ -272,6 +281,9 @@ def compare_step(name: str, repeats: int) -> None:
         )
     fast = statistics.median(times[STEP_FORMS[-1][0]])
     print(f"\nspeed-up (plain / optimized, medians): {plain / fast:.2f}x")
+    if FP32_REFERENCE in times:
+        reference = statistics.median(times[FP32_REFERENCE])
+        print(f"speed-up (plain fp32 / optimized, medians): {reference / fast:.2f}x")
 
 
 def main() -> None:
@@ -296,13 +308,18 @@ def main() -> None:
         default=None,
         help="only time the plain against the optimized training step of a recipe preset",
     )
+    parser.add_argument(
+        "--fp32-reference",
+        action="store_true",
+        help="with --compare-step: also time the plain step in fp32 where the preset runs bf16",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(
         f"torch {torch.__version__}, {args.threads} threads, {platform.processor() or platform.machine()}"
     )
     if args.compare_step:
-        compare_step(args.compare_step, args.repeats)
+        compare_step(args.compare_step, args.repeats, args.fp32_reference)
         return
     for name in PRESETS if args.preset == "all" else [args.preset]:
         bench_preset(name, args.repeats, args.train_batches, args.precisions, args.num_points)

@@ -103,7 +103,7 @@ class Config:
     device: str = "cpu"
     """Training and evaluation device: cpu or cuda (each DDP rank takes cuda:LOCAL_RANK)."""
     precision: Literal["fp32", "bf16", "auto"] = "fp32"
-    """Forward pass: fp32, bf16 (autocast; the loss stays fp32), auto (bf16 on AMX / CUDA)."""
+    """Forward pass: fp32, bf16 (autocast; the loss stays fp32), auto (bf16 on CUDA, AMX, AVX-512 BF16)."""
     # optimization (paper Table S1)
     batch_size: int = 128
     """Global batch size (split over DDP ranks)."""
@@ -201,7 +201,7 @@ PRESETS: dict[str, tuple[dict, dict]] = {
             steps_per_epoch=200,
             lr=1e-3,  # mean loss of the last 200 of 2,400 steps: 0.017 at 3e-4, 0.011 at 1e-3
             warmup_steps=100,
-            precision="auto",  # bf16 on a CPU with AMX: 434 ms a step against 598 ms in fp32
+            precision="auto",  # bf16 on AMX / AVX-512 BF16 CPUs: 189-434 ms a step against 266-598 in fp32
             log_every=25,
             checkpoint_every=1000,
             eval_trials=20,
@@ -522,6 +522,16 @@ def main(cfg: Config) -> dict | None:
     return json.loads(report.read_text())
 
 
+def _terminated(signum: int, frame) -> None:
+    print(
+        f"offline_dipole: stopped by signal {signal.Signals(signum).name}; "
+        "--resume continues from the last checkpoint",
+        file=sys.stderr,
+        flush=True,
+    )
+    sys.exit(128 + signum)
+
+
 def _shutdown(world: int) -> None:
     if world > 1 and dist.is_initialized():
         dist.barrier()
@@ -531,5 +541,6 @@ def _shutdown(world: int) -> None:
 if __name__ == "__main__":
     # SIGTERM (a scheduler's preemption) unwinds like Ctrl-C, so that collectors and
     # worker processes shut down; the last periodic checkpoint is where --resume starts.
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    # It says so on stderr: a run ended this way is otherwise silent (no traceback).
+    signal.signal(signal.SIGTERM, _terminated)
     main(parse_config(sys.argv[1:]))

@@ -221,6 +221,27 @@ def test_bad_flags_are_named():
     assert proc.returncode != 0 and "--dart-noise: got -0.01, expected metres >= 0" in proc.stderr
 
 
+def test_sigterm_is_reported_and_leaves_a_checkpoint_to_resume(uninterrupted, data_dir, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "terminated"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, str(RECIPE), "--preset", "smoke", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, "--data-dir", str(data_dir)], stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT
+    )
+    deadline = time.monotonic() + 300
+    while not (out / "checkpoints" / "step_00000005.pt").exists():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()[-3000:]
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)  # a scheduler's preemption, during training or evaluation
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert "offline_dipole: stopped by signal SIGTERM; --resume continues" in stderr
+    assert not (out / "results.json").exists()
+
+
 def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
     pytest.importorskip("wandb")  # the optional extra: pip install -e '.[wandb]'
     out = tmp_path / "wandb"

@@ -92,12 +92,19 @@ def test_autocast_dtype_resolves_precision(monkeypatch):
 
     assert autocast_dtype("fp32", "cpu") is None
     assert autocast_dtype("bf16", "cpu") is torch.bfloat16
-    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True, raising=False)
-    assert autocast_dtype("auto", "cpu") is torch.bfloat16
-    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
-    assert autocast_dtype("auto", "cpu") is None
+    for amx, avx512_bf16, expected in [
+        (True, False, torch.bfloat16),  # a Xeon with AMX
+        (False, True, torch.bfloat16),  # an EPYC with AVX-512 BF16
+        (False, False, None),  # AVX2 only: bf16 would be emulated, slower than fp32
+    ]:
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v, raising=False)
+        monkeypatch.setattr(
+            torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v, raising=False
+        )
+        assert autocast_dtype("auto", "cpu") is expected, (amx, avx512_bf16)
     monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)
-    assert autocast_dtype("auto", "cpu") is None  # a torch without the query: fp32
+    monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported", raising=False)
+    assert autocast_dtype("auto", "cpu") is None  # a torch without the queries: fp32
     with pytest.raises(ValueError, match="precision: got 'fp16', expected one of"):
         autocast_dtype("fp16", "cpu")
 

@@ -199,9 +199,9 @@ def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | 
     """The dtype to autocast the training forward pass to, or ``None`` for plain fp32.
 
     Args:
-        precision: ``"fp32"``, ``"bf16"`` or ``"auto"``: bf16 where ``device`` has bf16
-            matrix units (a CUDA GPU that supports bf16; a CPU with AMX tiles), fp32
-            elsewhere, where bf16 would run slower than fp32.
+        precision: ``"fp32"``, ``"bf16"`` or ``"auto"``: bf16 where ``device`` computes
+            in bf16 natively (a CUDA GPU that supports bf16; a CPU with AMX tiles or the
+            AVX-512 BF16 instructions), fp32 elsewhere, where bf16 would run slower.
         device: the training device.
 
     Examples:
@@ -216,8 +216,11 @@ def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | 
     if precision == "auto":
         if device.type == "cuda":
             fast = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-        else:  # torch has no public query for AMX; without this private one, fp32
-            fast = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+        else:  # torch has no public query for these; without the private ones, fp32
+            fast = any(
+                bool(getattr(torch.cpu, query, lambda: False)())
+                for query in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+            )
         precision = "bf16" if fast else "fp32"
     return torch.bfloat16 if precision == "bf16" else None
 
