@@ -221,7 +221,7 @@ def test_bad_flags_are_named():
     assert proc.returncode != 0 and "--dart-noise: got -0.01, expected metres >= 0" in proc.stderr
 
 
-def test_sigterm_is_reported_and_leaves_a_checkpoint_to_resume(uninterrupted, data_dir, tmp_path):
+def test_sigterm_is_reported_on_stderr(uninterrupted, data_dir, tmp_path):
     import signal
     import time
 
