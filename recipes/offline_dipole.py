@@ -91,6 +91,9 @@ class Config:
     dart_noise: float = 0.0
     """Metres: demonstrations generated with Gaussian noise on the expert's executed
     position and its corrections as labels (DART; their own dataset); 0: clean."""
+    dart_steps: int = 0
+    """With --dart-noise: perturb only the first K steps of each demonstration (the pick
+    tasks' approach); 0: every step."""
     pretrained: str = ""
     """An encoder checkpoint loaded before training: python -m dipole_trl.pretrain.multimae
     (rgbd_multimae) or .ponderv2 (pc_ponderv2); "": from scratch; every result says which."""
@@ -265,6 +268,11 @@ def parse_config(argv: list[str] | None = None) -> Config:
         raise SystemExit(f"--seed: got {cfg.seed}, expected 0 <= seed < 2**31")
     if not cfg.dart_noise >= 0.0:
         raise SystemExit(f"--dart-noise: got {cfg.dart_noise}, expected metres >= 0")
+    if cfg.dart_steps < 0 or (cfg.dart_steps and not cfg.dart_noise > 0.0):
+        raise SystemExit(
+            f"--dart-steps: got {cfg.dart_steps} with --dart-noise {cfg.dart_noise}, "
+            "expected steps >= 0, and a noise > 0 when steps > 0"
+        )
     return cfg
 
 
@@ -305,6 +313,7 @@ def main(cfg: Config) -> dict | None:
         num_points=cfg.policy.num_points,
         seed=cfg.seed,
         dart_noise=cfg.dart_noise,
+        dart_steps=cfg.dart_steps,
     )
     if is_main:
         data = ensure_demonstrations(

@@ -70,6 +70,27 @@ def test_dart_policy_noise_has_its_scale_and_ignores_the_batch_layout():
         DartExpertPolicy(-0.1, seed=0)
 
 
+def test_dart_steps_perturb_the_first_steps_of_each_episode_only():
+    steps = torch.arange(40).repeat(5)  # five episodes of 40 steps
+    td = TensorDict(
+        {
+            "expert_action": torch.zeros(200, 9),
+            "episode_index": torch.arange(5).repeat_interleave(40).unsqueeze(-1),
+            "step_count": steps.unsqueeze(-1),
+        },
+        batch_size=[200],
+    )
+    every = DartExpertPolicy(0.01, seed=42)(td.clone())[ACTION_KEY]
+    first = DartExpertPolicy(0.01, seed=42, steps=16)(td.clone())[ACTION_KEY]
+    early = steps < 16
+    assert torch.equal(first[early], every[early])  # the same draws where it perturbs
+    assert (first[early, :NOISY_DIMS] != 0).all()
+    assert (first[~early] == 0).all()  # from step 16 on, the expert's own action
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match=f"dart steps: got {bad!r}"):
+            DartExpertPolicy(0.01, seed=0, steps=bad)
+
+
 def test_dart_demonstrations_store_the_experts_corrections(tmp_path):
     sigma, seed = 0.01, 0
     summary = generate("close_box", "L0", 2, tmp_path / "dart", dart_noise=sigma, **SMALL)
@@ -116,3 +137,9 @@ def test_dart_demonstrations_are_their_own_dataset(tmp_path):
         generate("close_box", "L0", 2, tmp_path / "d", dart_noise=0.005, **SMALL)
     with pytest.raises(ValueError, match="dart_noise: got -1"):
         generate("close_box", "L0", 2, tmp_path / "e", dart_noise=-1.0, **SMALL)
+    first = dataset_dir(tmp_path, "pick_soup", "L0", dart_noise=0.01, dart_steps=16, **layout)
+    assert first.name == "pick_soup-L0-96px-512pts-seed42-v3-dart10mm-first16"
+    with pytest.raises(ValueError, match="dart_steps: got 16 with dart_noise 0"):
+        generate("close_box", "L0", 2, tmp_path / "f", dart_steps=16, **SMALL)
+    with pytest.raises(ValueError, match="dart_steps: got -2"):
+        generate("close_box", "L0", 2, tmp_path / "f", dart_noise=0.01, dart_steps=-2, **SMALL)

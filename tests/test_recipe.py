@@ -219,6 +219,8 @@ def test_bad_flags_are_named():
     assert "'dipole_no_dropout' model" in " ".join(proc.stderr.split())
     proc = _run(RECIPE, "--dart-noise=-0.01", check=False)
     assert proc.returncode != 0 and "--dart-noise: got -0.01, expected metres >= 0" in proc.stderr
+    proc = _run(RECIPE, "--dart-steps", "16", check=False)
+    assert proc.returncode != 0 and "--dart-steps: got 16 with --dart-noise 0.0" in proc.stderr
 
 
 def test_sigterm_is_reported_on_stderr(uninterrupted, data_dir, tmp_path):
@@ -311,11 +313,12 @@ def test_eval_splits_limit_the_evaluated_splits(data_dir, tmp_path):
 def test_dart_noise_reaches_the_demonstrations_and_the_results(data_dir, tmp_path):
     out = tmp_path / "dart"
     _smoke(out, data_dir, "--num-epochs", "1", "--eval-splits", "iid", "--no-eval-masked",
-           "--dart-noise", "0.005")  # fmt: skip
-    (dataset,) = data_dir.glob("*-dart5mm")
-    assert json.loads((dataset / "metadata.json").read_text())["info"]["dart_noise"] == 0.005
-    results = json.loads((out / "results.json").read_text())
-    assert results["config"]["dart_noise"] == 0.005
+           "--dart-noise", "0.005", "--dart-steps", "8")  # fmt: skip
+    (dataset,) = data_dir.glob("*-dart5mm-first8")
+    info = json.loads((dataset / "metadata.json").read_text())["info"]
+    assert (info["dart_noise"], info["dart_steps"]) == (0.005, 8)
+    config = json.loads((out / "results.json").read_text())["config"]
+    assert (config["dart_noise"], config["dart_steps"]) == (0.005, 8)
 
 
 def test_a_pretrained_multimae_encoder_reaches_the_run_and_is_recorded(data_dir, tmp_path):

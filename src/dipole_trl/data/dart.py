@@ -16,6 +16,12 @@ next ``"expert_action"`` is the correction; the generator stores ``"expert_actio
 the episode's ``"action"``. The noise of step ``t`` of attempt ``a`` is drawn from
 ``numpy.random.default_rng([seed, a, t])``: the same whatever the worker count and
 after a resume.
+
+``steps = K > 0`` perturbs only the first ``K`` control steps of each episode (the pick
+tasks' approach: the expert reaches the point above the object after a median 15 steps,
+11-20, on 20 ``pick_soup`` L1 layouts, and the grasp height after 22), so the
+states spread where the policy must read the scene to choose its path, while the grasp
+and what follows stay clean (10 mm of noise on every step costs the expert its grasps).
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ class DartExpertPolicy(TensorDictModuleBase):
         noise: standard deviation of the noise on each of x, y, z, metres (>= 0; 0 copies
             the expert's action).
         seed: the demonstration stream's seed (``--seed`` of the generator).
+        steps: perturb only steps ``0 .. steps - 1`` of each episode; 0: every step.
 
     Reads ``"expert_action"`` [*B, Da], ``"episode_index"`` [*B, 1] and ``"step_count"``
     [*B, 1]; writes ``"action"`` [*B, Da].
@@ -57,13 +64,18 @@ class DartExpertPolicy(TensorDictModuleBase):
         >>> b = DartExpertPolicy(0.005, seed=42)(td.clone())["action"]
         >>> bool((a == b).all())
         True
+        >>> late = DartExpertPolicy(0.005, seed=42, steps=5)(td.clone())["action"]
+        >>> bool((late == 0).all())                     # step 5: past the perturbed steps
+        True
     """
 
-    def __init__(self, noise: float, seed: int) -> None:
+    def __init__(self, noise: float, seed: int, steps: int = 0) -> None:
         super().__init__()
         if not noise >= 0.0:
             raise ValueError(f"dart noise: got {noise!r}, expected a standard deviation >= 0")
-        self.noise, self.seed = float(noise), int(seed)
+        if not (isinstance(steps, int) and steps >= 0):
+            raise ValueError(f"dart steps: got {steps!r}, expected an integer >= 0 (0: every step)")
+        self.noise, self.seed, self.steps = float(noise), int(seed), steps
         self.in_keys = [EXPERT_ACTION_KEY, EPISODE_KEY, STEP_COUNT_KEY]
         self.out_keys = [ACTION_KEY]
 
@@ -72,8 +84,10 @@ class DartExpertPolicy(TensorDictModuleBase):
         if self.noise > 0.0:
             flat = action.reshape(-1, action.shape[-1])
             attempts = tensordict.get(EPISODE_KEY).reshape(-1).tolist()
-            steps = tensordict.get(STEP_COUNT_KEY).reshape(-1).tolist()
-            for row, (attempt, step) in enumerate(zip(attempts, steps, strict=True)):
+            counts = tensordict.get(STEP_COUNT_KEY).reshape(-1).tolist()
+            for row, (attempt, step) in enumerate(zip(attempts, counts, strict=True)):
+                if 0 < self.steps <= step:
+                    continue
                 draw = np.random.default_rng([self.seed, int(attempt), int(step)])
                 noise = draw.normal(0.0, self.noise, NOISY_DIMS)
                 flat[row, :NOISY_DIMS] += torch.as_tensor(noise, dtype=flat.dtype)
@@ -81,4 +95,4 @@ class DartExpertPolicy(TensorDictModuleBase):
         return tensordict.set(ACTION_KEY, action)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(noise={self.noise}, seed={self.seed})"
+        return f"{type(self).__name__}(noise={self.noise}, seed={self.seed}, steps={self.steps})"

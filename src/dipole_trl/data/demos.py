@@ -27,12 +27,14 @@ def dataset_dir(
     num_points: int,
     seed: int,
     dart_noise: float = 0.0,
+    dart_steps: int = 0,
 ) -> Path:
-    """``root/<task>-<level>-<S>px-<N>pts-seed<seed>-v<benchmark version>[-dart<sigma>]``.
+    """``root/<task>-<level>-<S>px-<N>pts-seed<seed>-v<benchmark version>[-dart<sigma>[-first<K>]]``.
 
     The benchmark version is part of the name, so that demonstrations of an older
     benchmark are never mixed into a run of a newer one; so is a DART noise (``-dart5mm``
-    for ``dart_noise=0.005``), so that perturbed and clean demonstrations never mix.
+    for ``dart_noise=0.005``, ``-dart5mm-first16`` with ``dart_steps=16``), so that
+    perturbed and clean demonstrations never mix.
     """
     from dipole_trl.envs.make import benchmark_version_of
 
@@ -40,6 +42,8 @@ def dataset_dir(
     name = f"{task}-{level}-{image_size}px-{num_points}pts-seed{seed}-v{version}"
     if dart_noise > 0.0:
         name += f"-dart{dart_noise * 1000:g}mm"
+        if dart_steps > 0:
+            name += f"-first{dart_steps}"
     return Path(root) / name
 
 
@@ -55,12 +59,14 @@ def ensure_demonstrations(
     workers: int = 1,
     progress: bool = True,
     dart_noise: float = 0.0,
+    dart_steps: int = 0,
 ) -> Path:
     """The dataset directory of a cell holding at least ``num_episodes`` expert episodes.
 
     Episodes are those of the demonstration stream ``seed`` (the seed rule of
     :mod:`dipole_trl.evaluation.suite`); missing ones are generated, stored ones kept.
-    ``dart_noise > 0`` generates them with DART noise (:mod:`dipole_trl.data.dart`).
+    ``dart_noise > 0`` generates them with DART noise (:mod:`dipole_trl.data.dart`), on
+    the first ``dart_steps`` steps of each episode if that is > 0.
     """
     path = dataset_dir(
         root,
@@ -70,6 +76,7 @@ def ensure_demonstrations(
         num_points=num_points,
         seed=seed,
         dart_noise=dart_noise,
+        dart_steps=dart_steps,
     )
     have = read_metadata(path)["num_episodes"] if (path / METADATA_FILE).exists() else 0
     if have < num_episodes:
@@ -86,6 +93,7 @@ def ensure_demonstrations(
             num_points=num_points,
             progress=progress,
             dart_noise=dart_noise,
+            dart_steps=dart_steps,
         )
         logger.info("generated demonstrations %s", summary)
     return path

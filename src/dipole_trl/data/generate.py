@@ -4,7 +4,7 @@ Usage::
 
     python -m dipole_trl.data.generate --task close_box --level L0 --episodes 100 \\
         --out data/close_box_L0 [--split iid] [--workers 2] [--image-size 256] [--num-points 4096] \\
-        [--dart-noise 0.005]
+        [--dart-noise 0.005 [--dart-steps 16]]
 
 The expert's action is an observation of the env (``make_env(..., expert=True)`` adds
 ``"expert_action"``), so the policy of the collector only copies it to ``"action"``
@@ -19,8 +19,9 @@ one JSON object: ``{"task", "level", "split", "episodes", "attempts", "successes
 (``episodes`` in the dataset, ``attempts`` / ``successes`` of this run).
 
 ``--dart-noise SIGMA`` (metres) perturbs the expert's execution and stores its corrective
-labels (DART, :mod:`dipole_trl.data.dart`); the metadata records ``dart_noise``, and a
-dataset is never resumed with another value.
+labels (DART, :mod:`dipole_trl.data.dart`); ``--dart-steps K`` perturbs only the first
+``K`` steps of each episode. The metadata records ``dart_noise`` and ``dart_steps``, and a
+dataset is never resumed with other values.
 
 It runs on any task of :func:`dipole_trl.envs.make_env`, MetaWorld's included
 (``--task metaworld/box-close``).
@@ -78,11 +79,12 @@ STORED_KEYS = (
 ``ACTION_KEY`` is the expert's action at that step (the label, also under DART noise)."""
 
 
-def expert_policy(dart_noise: float = 0.0, seed: int = 0) -> TensorDictModule:
+def expert_policy(dart_noise: float = 0.0, seed: int = 0, dart_steps: int = 0) -> TensorDictModule:
     """The collector's policy: the env's ``"expert_action"`` becomes ``"action"``, with
-    DART noise on the executed position when ``dart_noise > 0``."""
+    DART noise on the executed position (of the first ``dart_steps`` steps) when
+    ``dart_noise > 0``."""
     if dart_noise > 0.0:
-        return DartExpertPolicy(dart_noise, seed)
+        return DartExpertPolicy(dart_noise, seed, dart_steps)
     return TensorDictModule(torch.nn.Identity(), in_keys=[EXPERT_ACTION_KEY], out_keys=[ACTION_KEY])
 
 
@@ -128,18 +130,21 @@ def generate(
     threads: int | None = 1,
     progress: bool = True,
     dart_noise: float = 0.0,
+    dart_steps: int = 0,
 ) -> dict:
     """Fills ``out`` with ``episodes`` successful expert episodes; returns the summary dict.
 
     ``dart_noise`` (metres, >= 0) is the standard deviation of the Gaussian noise added to
     the executed position of each expert action (DART); the stored actions stay the
-    expert's labels.
+    expert's labels. ``dart_steps > 0`` adds it to the first ``dart_steps`` steps of each
+    episode only.
 
     ``threads`` sets the torch threads of each worker process (``None``: leave them); the
     calling process is left alone (the command sets it with ``--threads``).
 
     Raises:
-        ValueError: unknown task, level or split; a negative ``dart_noise``;
+        ValueError: unknown task, level or split; a negative ``dart_noise``; a
+            ``dart_steps`` that is negative, or set without ``dart_noise``;
             contradicting settings when resuming.
         RuntimeError: ``max_attempts`` (default ``4 * episodes + 20``) ran out.
     """
@@ -150,6 +155,10 @@ def generate(
         )
     if not dart_noise >= 0.0:
         raise ValueError(f"dart_noise: got {dart_noise!r}, expected a standard deviation >= 0")
+    if not (isinstance(dart_steps, int) and dart_steps >= 0):
+        raise ValueError(f"dart_steps: got {dart_steps!r}, expected an integer >= 0")
+    if dart_steps and not dart_noise > 0.0:
+        raise ValueError(f"dart_steps: got {dart_steps} with dart_noise 0, expected a noise > 0")
     metadata = {
         "task": task,
         "benchmark_version": cls.BENCHMARK_VERSION,
@@ -167,6 +176,7 @@ def generate(
         "workspace": [list(b) for b in cls.WORKSPACE],
         "episode_seed": "dipole_trl.envs.core.episode_seed_of(seed, attempt)",
         "dart_noise": float(dart_noise),
+        "dart_steps": dart_steps,
     }
     writer = DemonstrationWriter(out, metadata=metadata)
     start_attempt = _next_attempt(writer)
@@ -206,13 +216,16 @@ def generate(
         frames_per_batch=frames * workers, total_frames=-1, auto_register_policy_transforms=False
     )
     if workers == 1:
-        collector = Collector(factories[0], expert_policy(dart_noise, seed), **kwargs)
+        collector = Collector(factories[0], expert_policy(dart_noise, seed, dart_steps), **kwargs)
     else:
         # The expert policy has no weights; opting in to TorchRL 0.16's atomic default
         # only silences the FutureWarning of every multi-worker run.
         schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
         collector = MultiSyncCollector(
-            factories, expert_policy(dart_noise, seed), weight_sync_schemes=schemes, **kwargs
+            factories,
+            expert_policy(dart_noise, seed, dart_steps),
+            weight_sync_schemes=schemes,
+            **kwargs,
         )
     bar = tqdm(
         total=episodes,
@@ -282,6 +295,13 @@ def main(argv: list[str] | None = None) -> None:
         "expert's corrections stored as labels (DART; default 0: clean execution)",
     )
     parser.add_argument(
+        "--dart-steps",
+        type=int,
+        default=0,
+        help="with --dart-noise: perturb only the first K steps of each episode (the pick "
+        "tasks' approach; default 0: every step)",
+    )
+    parser.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -307,6 +327,7 @@ def main(argv: list[str] | None = None) -> None:
             variant=args.variant,
             threads=max(1, args.threads),
             dart_noise=args.dart_noise,
+            dart_steps=args.dart_steps,
         )
     except ValueError as err:
         parser.error(str(err))

@@ -46,6 +46,7 @@ MASKED = (None, "none", "rgb", "point_cloud", "both")  # "none" is read as None
 SETTING_FIELDS = (
     "num_demos",
     "dart_noise",
+    "dart_steps",
     "batch_size",
     "num_epochs",
     "steps_per_epoch",
