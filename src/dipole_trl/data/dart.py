@@ -22,7 +22,7 @@ tasks' approach: the expert reaches the point above the object after a median 15
 11-20, on 20 ``pick_soup`` L1 layouts, and the grasp height after 22:
 ``bench/dart_expert.py``), so the
 states spread where the policy must read the scene to choose its path, while the grasp
-and what follows stay clean (10 mm of noise on every step costs the expert its grasps).
+and what follows stay clean (20 mm of noise on every step costs the expert all its grasps).
 """
 
 from __future__ import annotations
