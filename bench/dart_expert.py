@@ -24,7 +24,8 @@ from tensordict import TensorDict
 from dipole_trl.data.dart import DartExpertPolicy
 from dipole_trl.envs.core import episode_seed_of
 from dipole_trl.envs.make import task_class
-from dipole_trl.keys import ACTION_KEY
+from dipole_trl.envs.observation import EPISODE_KEY, EXPERT_ACTION_KEY
+from dipole_trl.keys import ACTION_KEY, STEP_COUNT_KEY
 
 
 def approach_steps(task: str, level: str, layouts: int, seed: int) -> np.ndarray:
@@ -37,7 +38,7 @@ def approach_steps(task: str, level: str, layouts: int, seed: int) -> np.ndarray
         for t in range(cls.MAX_STEPS):
             solved = sim.step(sim.expert_action())
             for k in range(2):
-                if done[k] is None and sim._expert.index > k:
+                if done[k] is None and sim.expert_waypoints_done > k:
                     done[k] = t + 1
             if solved:
                 break
@@ -56,9 +57,9 @@ def successes(task: str, level: str, noise: float, steps: int, layouts: int, see
         for t in range(cls.MAX_STEPS):
             td = TensorDict(
                 {
-                    "expert_action": torch.as_tensor(sim.expert_action(), dtype=torch.float32),
-                    "episode_index": torch.tensor([attempt]),
-                    "step_count": torch.tensor([t]),
+                    EXPERT_ACTION_KEY: torch.as_tensor(sim.expert_action(), dtype=torch.float32),
+                    EPISODE_KEY: torch.tensor([attempt]),
+                    STEP_COUNT_KEY: torch.tensor([t]),
                 }
             )
             if sim.step(policy(td)[ACTION_KEY].numpy()):

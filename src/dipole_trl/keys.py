@@ -38,7 +38,8 @@ What a policy writes::
                                                          ``"action_chunk"`` to ``"action"``)
 
 In an environment the per-step entries have no ``To`` dimension (``"rgb"`` is
-``[*B, 3, H, W]``, ``"action"`` is ``[*B, Da]``); history stacking adds it.
+``[*B, 3, H, W]``, ``"action"`` is ``[*B, Da]``); history stacking adds it. The evaluation
+env and DART data add ``"step_count"`` int64 ``[*B, 1]`` (TorchRL's ``StepCounter``).
 
 Examples:
     >>> import torch
@@ -70,6 +71,7 @@ __all__ = [
     "ACTION_PAD_KEY",
     "ACTION_PRED_KEY",
     "ACTION_CHUNK_KEY",
+    "STEP_COUNT_KEY",
     "validate_entry",
 ]
 
@@ -86,6 +88,9 @@ ACTION_KEY = "action"
 ACTION_PAD_KEY = "action_is_pad"
 ACTION_PRED_KEY = "action_pred"
 ACTION_CHUNK_KEY = "action_chunk"
+
+#: Steps since the episode's reset, int64 ``[*B, 1]`` (TorchRL's ``StepCounter``).
+STEP_COUNT_KEY = "step_count"
 
 
 def validate_entry(

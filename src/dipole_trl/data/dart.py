@@ -33,12 +33,10 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from dipole_trl.envs.observation import EPISODE_KEY, EXPERT_ACTION_KEY
-from dipole_trl.keys import ACTION_KEY
+from dipole_trl.keys import ACTION_KEY, STEP_COUNT_KEY
 
 __all__ = ["DartExpertPolicy", "STEP_COUNT_KEY", "NOISY_DIMS"]
 
-#: Steps since the episode's reset (TorchRL's ``StepCounter``), int64 ``[1]``.
-STEP_COUNT_KEY = "step_count"
 #: The action entries perturbed: the commanded position (x, y, z).
 NOISY_DIMS = 3
 

@@ -465,6 +465,13 @@ class TabletopSim:
         )
         return self._expert.act(self.data.xpos[self._hand].copy(), commanded)
 
+    @property
+    def expert_waypoints_done(self) -> int:
+        """How many of the scripted expert's waypoints it has finished (needs ``expert=True``)."""
+        if self._expert is None:
+            raise RuntimeError(f"{self.TASK} was built with expert=False: it has no expert")
+        return self._expert.index
+
     def observe(self) -> dict[str, np.ndarray]:
         """``proprio`` float32 [9] and, with a camera, ``rgb`` uint8 [H, W, 3], ``depth``
         float32 [H, W] (metres), ``intrinsics`` [3, 3], ``extrinsics`` [4, 4] camera-to-world."""

@@ -40,7 +40,14 @@ from torchrl.envs import (
 )
 
 from dipole_trl.envs import make_base_env, make_env
-from dipole_trl.keys import OBS_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
+from dipole_trl.keys import (
+    OBS_KEY,
+    POINT_CLOUD_KEY,
+    POINT_COLOR_KEY,
+    PROPRIO_KEY,
+    RGB_KEY,
+    STEP_COUNT_KEY,
+)
 
 __all__ = [
     "EVAL_SEED",
@@ -63,8 +70,6 @@ EVAL_SEED = EVAL_STREAM_OFFSET + 42
 HISTORY_KEY = "history"
 #: Observations stacked by default (those present in the env are kept).
 HISTORY_CANDIDATES: tuple[NestedKey, ...] = (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY)
-#: Steps since the episode's reset, int64 ``[K, 1]`` (TorchRL's ``StepCounter``).
-STEP_COUNT_KEY = "step_count"
 _STAGING_KEY = "_history_frame"  # one-frame [1, ...] copies that CatFrames concatenates
 
 
