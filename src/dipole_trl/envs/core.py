@@ -21,7 +21,12 @@ What a core provides (``Da`` action size, ``Dp`` proprio size, ``H x W`` image):
                                      extrinsics [4, 4] camera-to-world, proprio [Dp];
                                      only proprio when built with render=False
     expert_action() -> [Da]          the scripted expert's next action
+    unstable                         bool: the physics diverged this episode (optional)
     close()                          frees the renderer
+
+Non-finite actions never reach the physics: ``step`` raises :class:`NonFiniteActionError`
+(MuJoCo would reset the state, which can look like a solved task), and the adapters end
+such an episode, or one whose physics went ``unstable``, as a failure marked ``diverged``.
 
 Episodes: the adapters play episode ``offset + k * stride`` of the stream seeded with
 ``seed`` at their ``k``-th reset; its layout seed is :func:`episode_seed_of` and depends on
@@ -34,7 +39,36 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Simulator", "EpisodeStream", "episode_seed_of"]
+__all__ = [
+    "Simulator",
+    "EpisodeStream",
+    "NonFiniteActionError",
+    "check_finite_action",
+    "episode_seed_of",
+]
+
+
+class NonFiniteActionError(ValueError):
+    """An action with NaN or infinite entries was given to a simulator."""
+
+
+def check_finite_action(action: np.ndarray, name: str = "action") -> None:
+    """Raises :class:`NonFiniteActionError` naming the entries of ``action`` that are not finite.
+
+    Examples:
+        >>> check_finite_action(np.zeros(3))
+        >>> check_finite_action(np.array([0.0, np.nan, np.inf]))
+        Traceback (most recent call last):
+        ...
+        dipole_trl.envs.core.NonFiniteActionError: action: entries [1, 2] are not finite (got [nan, inf]); a policy that diverged?
+    """
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise NonFiniteActionError(
+            f"{name}: entries {bad.tolist()} are not finite (got {a[bad].tolist()}); "
+            "a policy that diverged?"
+        )
 
 
 def episode_seed_of(seed: int, index: int) -> int:

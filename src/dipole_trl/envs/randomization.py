@@ -58,6 +58,7 @@ __all__ = [
     "HoldOut",
     "Pool",
     "CellPool",
+    "Slot",
     "Appearance",
     "CameraPose",
     "APPEARANCE_POOLS",
@@ -203,6 +204,59 @@ class CellPool:
         low, high, bins = float(self.low[a]), float(self.high[a]), self.bins[a]
         index = int((float(np.asarray(value, float)[a]) - low) / (high - low) * bins)
         return "ood" if min(max(index, 0), bins - 1) == bins - 1 else "iid"
+
+
+@dataclass(frozen=True)
+class Slot:
+    """A small init region of one object, with its held-out band beside it (as LIBERO's).
+
+    LIBERO's scene files give every object of a task its own small region and yaw range
+    (``(:ranges ((x0 y0 x1 y1)))``, ``(:yaw_rotation ((a b)))``); its "original task" (the
+    paper's L0) draws within them. A slot is such a region: the square ``centre +- half``
+    (table frame, metres) and the yaw ``yaw +- yaw_range``. The held-out (OOD) values lie in
+    the band ``band`` metres wide just outside the square, on its ``side``: ``"-x"``,
+    ``"+x"``, ``"-y"`` or ``"+y"``; the other axis and the yaw keep their training range.
+
+    Examples:
+        >>> slot = Slot(centre=(0.1, -0.1), half=0.05, yaw_range=0.25, side="-y")
+        >>> rng = np.random.default_rng(0)
+        >>> x, y, yaw = slot.sample(rng, "ood")
+        >>> slot.split_of((x, y)), -0.19 <= y <= -0.15
+        ('ood', True)
+    """
+
+    centre: tuple[float, float]
+    half: float
+    yaw_range: float = 0.0
+    yaw: float = 0.0
+    side: Literal["-x", "+x", "-y", "+y"] = "-y"
+    band: float = 0.04
+
+    def bounds(self, split: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)`` of ``(x, y)`` that ``split`` draws from, float64 [2] each."""
+        c = np.asarray(self.centre, float)
+        low, high = c - self.half, c + self.half
+        if check_split(split) == "ood":
+            axis, sign = (0 if self.side[1] == "x" else 1), (1.0 if self.side[0] == "+" else -1.0)
+            edge = c[axis] + sign * self.half
+            low[axis], high[axis] = sorted((edge, edge + sign * self.band))
+        return low, high
+
+    def sample(self, rng: np.random.Generator, split: str) -> np.ndarray:
+        """A uniform ``(x, y, yaw)`` of ``split``, float64 [3]."""
+        low, high = self.bounds(split)
+        xy = low + rng.random(2) * (high - low)
+        yaw = self.yaw + (2.0 * rng.random() - 1.0) * self.yaw_range
+        return np.array([xy[0], xy[1], yaw])
+
+    def split_of(self, xy, tol: float = 1e-9) -> str | None:
+        """``"iid"`` or ``"ood"`` for a position inside the square or the band, else ``None``."""
+        xy = np.asarray(xy, float)[:2]
+        for split in ("iid", "ood"):
+            low, high = self.bounds(split)
+            if np.all(xy >= low - tol) and np.all(xy <= high + tol):
+                return split
+        return None
 
 
 # ---------------------------------------------------------------------- appearance

@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 
 from dipole_trl.envs.camera import RgbdCamera, look_at_quat
+from dipole_trl.envs.core import check_finite_action
 from dipole_trl.envs.experts import Waypoint, WaypointExpert
 from dipole_trl.envs.randomization import (
     APPEARANCE_POOLS,
@@ -61,13 +62,24 @@ logger = logging.getLogger(__name__)
 # the common default.
 BENCHMARK_VERSION = 2
 
-# Zero-shot variants (the paper's Table 5); receptacle swaps apply to pick-and-place tasks.
-VARIANTS: tuple[str, ...] = ("bowl", "cup", "drawer", "light", "unseen_region")
+# Zero-shot variants (the paper's Table 5). Receptacle swaps and layout variants (``scatter``, ``shuffled``) apply to pick-and-place
+# tasks only.
+VARIANTS: tuple[str, ...] = (
+    "bowl", "cup", "drawer", "light", "unseen_region", "scatter", "shuffled"
+)  # fmt: skip
+_TASK_VARIANTS = ("bowl", "cup", "drawer", "scatter", "shuffled")
 _SURFACE_GEOMS = {
     "wall": ("wall_n", "wall_s", "wall_e", "wall_w"),
     "floor": ("floor",),
     "table": ("table_top", "table_leg0", "table_leg1", "table_leg2", "table_leg3"),
 }
+# MuJoCo's warnings that it found the state non-finite or exploding and reset it.
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADCTRL,
+)
 _ACTION_LOW = np.array(
     [-TABLE_HALF - 0.1, -TABLE_HALF - 0.1, TABLE_HEIGHT - 0.05, -1, -1, -1, -1, 0, 0],
     dtype=np.float32,
@@ -128,6 +140,8 @@ class TabletopSim:
     UNSEEN: tuple[tuple[float, ...], tuple[float, ...]] | None = None
     # Zero-shot receptacle swaps this task accepts (pick-and-place tasks set them).
     RECEPTACLE_VARIANTS: tuple[str, ...] = ()
+    # Layout variants this task accepts (pick-and-place tasks: scatter, shuffled).
+    LAYOUT_VARIANTS: tuple[str, ...] = ()
     # World-frame crop of the point cloud: the air above the table top, 5 mm up, as DP3
     # crops its clouds. With the table in, ~90 % of the points lay on the bare table
     # top and ~50 of 512 on the objects and the hand.
@@ -157,8 +171,9 @@ class TabletopSim:
         self.level, self.split = check_level(level), check_split(split)
         if variant is not None:
             allowed = (
-                tuple(v for v in VARIANTS if v not in ("bowl", "cup", "drawer"))
+                tuple(v for v in VARIANTS if v not in _TASK_VARIANTS)
                 + self.RECEPTACLE_VARIANTS
+                + self.LAYOUT_VARIANTS
             )
             if variant not in allowed:
                 raise ValueError(
@@ -191,6 +206,8 @@ class TabletopSim:
         self.camera_pose: CameraPose | None = None
         self._expert: WaypointExpert | None = None
         self._steps = 0
+        #: MuJoCo found the simulation unstable during this episode (and reset it).
+        self.unstable = False
 
     # ------------------------------------------------------------------ hooks
     def _build_task(self, scene: SceneBuilder) -> None:
@@ -388,6 +405,7 @@ class TabletopSim:
             )
         mujoco.mj_step(self.model, self.data, nstep=10)  # let resting contacts settle
         self._steps = 0
+        self.unstable = False
         self._cycle_light()
         mujoco.mj_forward(self.model, self.data)
         if self.expert:
@@ -404,6 +422,7 @@ class TabletopSim:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (9,):
             raise ValueError(f"action: got shape {list(np.shape(action))}, expected [9]")
+        check_finite_action(a)  # NaN makes MuJoCo reset the state, which can look solved
         a = np.clip(a, self.action_low, self.action_high)
         quat = a[3:7]
         norm = np.linalg.norm(quat)
@@ -414,6 +433,8 @@ class TabletopSim:
         self.data.ctrl[:2] = a[7:9]
         mujoco.mj_step(self.model, self.data, nstep=self.SUBSTEPS)
         self._steps += 1
+        # MuJoCo resets an unstable simulation itself (and warns); the episode is lost
+        self.unstable |= any(self.data.warning[w].number > 0 for w in _INSTABILITY_WARNINGS)
         self._cycle_light()
         mujoco.mj_forward(self.model, self.data)
         return bool(self._is_success())

@@ -32,7 +32,8 @@ class SimEnv(EnvBase):
     Per step (see :mod:`dipole_trl.envs.observation`): the camera entries, ``proprio``,
     with ``expert=True`` ``"expert_action"`` and ``"episode_index"``; ``"reward"`` float32
     [1] (1 while solved) and ``"done"`` / ``"terminated"`` / ``"truncated"`` /
-    ``"success"`` bool [1].
+    ``"success"`` bool [1], and ``"diverged"`` bool [1]: the episode ended as a failure on
+    a non-finite action or an unstable simulation (the action never reaches the core).
 
     Args:
         sim: a :class:`~dipole_trl.envs.core.Simulator`, built with the options'
@@ -58,7 +59,7 @@ class SimEnv(EnvBase):
         self.stream = EpisodeStream(options.seed, options.episode_offset, options.episode_stride)
         self.end_on_success = bool(options.end_on_success)
         self.episode_index, self.episode_seed = -1, None
-        self._steps, self._succeeded = 0, False
+        self._steps, self._succeeded, self._diverged = 0, False, False
         # Last: from here on, a name the adapter does not have reaches the core.
         self.sim = sim
         self._make_specs()
@@ -103,7 +104,12 @@ class SimEnv(EnvBase):
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=dev)
         flag = lambda: Categorical(2, shape=(1,), dtype=torch.bool, device=dev)  # noqa: E731
         self.done_spec = Composite(
-            done=flag(), terminated=flag(), truncated=flag(), success=flag(), device=dev
+            done=flag(),
+            terminated=flag(),
+            truncated=flag(),
+            success=flag(),
+            diverged=flag(),
+            device=dev,
         )
 
     # ------------------------------------------------------------------ episodes
@@ -116,12 +122,24 @@ class SimEnv(EnvBase):
             self.episode_index = -1
         self.episode_seed = int(episode_seed)
         self.sim.reset(self.episode_seed)
-        self._steps, self._succeeded = 0, False
+        self._steps, self._succeeded, self._diverged = 0, False, False
 
     def step_state(self, action) -> tuple[bool, bool]:
-        """Applies one action for a control step; returns ``(success, truncated)``."""
-        success = bool(self.sim.step(np.asarray(action, dtype=np.float64)))
+        """Applies one action for a control step; returns ``(success, truncated)``.
+
+        A non-finite action never reaches the simulator, and an unstable simulation is not
+        trusted: either ends the episode here as a failure with ``diverged`` set.
+        """
+        action = np.asarray(action, dtype=np.float64)
         self._steps += 1
+        if not np.isfinite(action).all():
+            self._diverged = True
+        else:
+            success = bool(self.sim.step(action))
+            self._diverged = bool(getattr(self.sim, "unstable", False))
+        if self._diverged:
+            self._succeeded = False
+            return False, True
         return success, self._steps >= self.sim.max_steps
 
     def _flags(self, success: bool, truncated: bool) -> dict:
@@ -133,12 +151,14 @@ class SimEnv(EnvBase):
                 "terminated": t(False),
                 "truncated": t(truncated),
                 "success": t(self._succeeded),
+                "diverged": t(self._diverged),
             }
         return {
             "done": t(success or truncated),
             "terminated": t(success),
             "truncated": t(truncated and not success),
             "success": t(success),
+            "diverged": t(self._diverged),
         }
 
     # ------------------------------------------------------------------ EnvBase

@@ -72,6 +72,7 @@ class _EpisodeCounter:
         ] * num_envs  # step of the current episode's first success
         self.success: dict[int, bool] = {}
         self.length: dict[int, int] = {}
+        self.diverged: set[int] = set()  # ended on a non-finite action or unstable physics
         self.index_seen: dict[int, int] = {}  # the env's own "episode_index", when it has one
         self.frames: dict[int, list[np.ndarray]] = {}
         self.videos: dict[int, np.ndarray] = {}  # finished episodes' [L + 1, H, W, 3]
@@ -94,6 +95,8 @@ class _EpisodeCounter:
         done = batch.get(("next", "done")).reshape(self.num_envs, -1).cpu().numpy()
         success = batch.get(("next", "success")).reshape(self.num_envs, -1).cpu().numpy()
         steps = batch.get(("next", STEP_COUNT_KEY)).reshape(self.num_envs, -1).cpu().numpy()
+        diverged = batch.get(("next", "diverged"), default=None)
+        diverged = None if diverged is None else diverged.reshape(self.num_envs, -1).cpu().numpy()
         record = self.num_videos > 0 and any(
             self.episode_of(i) < self.num_videos for i in range(self.num_envs)
         )
@@ -120,6 +123,8 @@ class _EpisodeCounter:
                     self.success[episode] = bool(success[i, t])
                     # steps to the first success, or to the time limit
                     self.length[episode] = self.hit[i] if success[i, t] else int(steps[i, t])
+                    if diverged is not None and diverged[i, t]:
+                        self.diverged.add(episode)
                     if index is not None:  # the env tells its own episode index: check it
                         self.index_seen[episode] = int(index[i, t])
                         if self.index_seen[episode] != episode:
@@ -143,6 +148,8 @@ class _EpisodeCounter:
             "mean_episode_length": float(np.mean([self.length[e] for e in episodes]))
             if episodes
             else 0.0,
+            # failures by a non-finite action or unstable physics (never successes)
+            "diverged": sum(e in self.diverged for e in episodes),
         }
 
 

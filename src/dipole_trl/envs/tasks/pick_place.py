@@ -18,12 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dipole_trl.envs.experts import Waypoint
-from dipole_trl.envs.randomization import CellPool
+from dipole_trl.envs.randomization import CellPool, Slot
 from dipole_trl.envs.receptacles import RECEPTACLES, receptacle_xml
 from dipole_trl.envs.scene import SceneBuilder, fmt
 from dipole_trl.envs.tabletop import TabletopSim
 
 __all__ = [
+    "OBJECT_SLOTS",
+    "RECEPTACLE_SLOT",
     "SHAPES",
     "COLOURS",
     "PickPlaceEnv",
@@ -87,6 +89,28 @@ COLOURS = {
 }
 
 
+# The layout of benchmark version 4 (table frame, metres; +x right and +y away from the
+# camera): every object in its own small init region, as LIBERO's scene files place them
+# (its regions are ~5 x 5 cm, the basket's 2 x 2 cm, with a fixed yaw). The target's slot
+# comes first, then the distractors' in the order of ``objects()``: two beside the target
+# in the front row, two beside the basket at the back. Each object is drawn within
+# +-5 cm of its slot's centre with a yaw within +-15 degrees, the basket within +-1 cm
+# with a fixed yaw; a wrong object is always 16 cm or less from a plausible grasp. The
+# size was chosen by measurement: blind replay of the mean demonstration succeeds on
+# 2.5 cm slots 78 % of the time and on 5 cm slots at most 30 % (docs/benchmark.md). OOD
+# draws the target and the basket from the 4 cm band just outside their slots (the front
+# row's towards the camera, the back's away from it); the distractors stay in their slots.
+SLOT_HALF, SLOT_YAW = 0.05, math.radians(15.0)
+OBJECT_SLOTS: tuple[Slot, ...] = (
+    Slot((-0.16, -0.10), SLOT_HALF, SLOT_YAW, side="-y"),
+    Slot((0.0, -0.14), SLOT_HALF, SLOT_YAW, side="-y"),
+    Slot((0.16, -0.10), SLOT_HALF, SLOT_YAW, side="-y"),
+    Slot((-0.25, 0.10), SLOT_HALF, SLOT_YAW, side="+y"),
+    Slot((0.25, 0.10), SLOT_HALF, SLOT_YAW, side="+y"),
+)
+RECEPTACLE_SLOT = Slot((0.0, 0.12), 0.01, 0.0, side="+y")
+
+
 class PickPlaceEnv(TabletopSim):
     """Pick the target object out of clutter and put it into the receptacle.
 
@@ -97,21 +121,34 @@ class PickPlaceEnv(TabletopSim):
     :class:`~dipole_trl.envs.tabletop.TabletopSim`).
 
     Success: the target's centre is within the receptacle's walls, its bottom below half
-    the rim height, and no finger touches it. The target, four distractors and the receptacle are placed anywhere in
-    a 56 x 44 cm region (objects with any yaw) without overlap.
+    the rim height, and no finger touches it.
+
+    Layout (benchmark version 4): each object in its own slot (``OBJECT_SLOTS``,
+    ``RECEPTACLE_SLOT``), as LIBERO lays out its original tasks; OOD moves the target and
+    the receptacle into the band beside their slots. Two layout variants: ``shuffled``
+    permutes the objects among the slots every episode (same regions and splits: only
+    appearance says which slot holds the target), and ``scatter`` places them anywhere in
+    a 56 x 44 cm region with any yaw (version 3's layout, a zero-shot spatial stress as the
+    paper's FetchBottle evaluation over the whole workspace).
     """
 
     MAX_STEPS = 160
     # Benchmark version 3: the home is jittered. With one fixed home the hand's position
     # after the first step says which object is the target (docs/results.md, "The pick
     # task"), so only the first window taught the policies to find it in the scene.
-    BENCHMARK_VERSION = 3
+    # 4: the objects in slots (module constants OBJECT_SLOTS, RECEPTACLE_SLOT); version
+    # 3's scatter is the ``scatter`` variant.
+    BENCHMARK_VERSION = 4
     HOME_JITTER = (0.15, 0.08, 0.05)
     TARGET: tuple[str, str] = ("can", "red")
     SAME_SHAPE_COLOURS: tuple[str, str] = ("blue", "green")
     SAME_COLOUR_SHAPES: tuple[str, str] = ("carton", "bar")
     RECEPTACLE_VARIANTS = ("bowl", "cup", "drawer")
+    LAYOUT_VARIANTS = ("scatter", "shuffled")
+    OBJECT_SLOTS = OBJECT_SLOTS
+    RECEPTACLE_SLOT = RECEPTACLE_SLOT
     GAP = 0.04  # free space between footprints, for the fingers
+    # The ``scatter`` variant's pools (version 3's layout).
     PLACEMENT = CellPool(
         "object_pose", low=(-0.28, -0.22, -math.pi), high=(0.28, 0.22, math.pi), bins=(4, 4, 2)
     )
@@ -158,36 +195,54 @@ class PickPlaceEnv(TabletopSim):
         return out
 
     # ------------------------------------------------------------------ layout
-    def _place(self, rng: np.random.Generator, region: str) -> None:
-        # The target and the receptacle draw from the region; the distractors always from
-        # the training cells: five objects do not fit in the held-out band beside the
-        # receptacle, and an OOD trial is about where the target and goal are.
+    def slot_order(self, rng: np.random.Generator) -> list[int]:
+        """Which slot each object of ``objects()`` takes: the identity, or a permutation
+        drawn from ``rng`` in the ``shuffled`` variant."""
+        n = len(self.OBJECT_SLOTS)
+        return [int(i) for i in rng.permutation(n)] if self.variant == "shuffled" else list(range(n))
+
+    def _draw_layout(self, rng: np.random.Generator, region: str):
+        """One draw of the receptacle's and the objects' ``(x, y, yaw)``; ``None`` on overlap."""
         split = "iid" if region == "unseen" else region
-        rec = self.receptacle
-        for _ in range(200):
-            rx, ry, ryaw = self.RECEPTACLE_PLACEMENT.sample(rng, split)
-            placed = [(np.array([rx, ry]), rec.radius)]
-            poses = []
-            for i, (_, shape, _) in enumerate(self.objects()):
-                r = SHAPES[shape].radius
-                for _ in range(100):
-                    x, y, yaw = (
-                        self.sample_placement(rng, region)
-                        if i == 0
-                        else self.PLACEMENT.sample(rng, "iid")
-                    )
-                    if all(
-                        np.linalg.norm(np.array([x, y]) - p) >= r + q + self.GAP for p, q in placed
-                    ):
-                        break
-                else:
+        if self.variant == "scatter":
+            # The target and the receptacle draw from the region; the distractors always
+            # from the training cells: five objects do not fit in the held-out band beside
+            # the receptacle, and an OOD trial is about where the target and goal are.
+            receptacle = self.RECEPTACLE_PLACEMENT.sample(rng, split)
+            draw = [lambda: self.sample_placement(rng, region)]
+            draw += [lambda: self.PLACEMENT.sample(rng, "iid")] * (len(self.objects()) - 1)
+        else:
+            receptacle = self.RECEPTACLE_SLOT.sample(rng, split)
+            slots = [self.OBJECT_SLOTS[k] for k in self.slot_order(rng)]
+            splits = [split] + ["iid"] * (len(slots) - 1)
+            draw = [
+                (lambda slot=slot, sp=sp: slot.sample(rng, sp))
+                for slot, sp in zip(slots, splits, strict=True)
+            ]
+            if region == "unseen":
+                draw[0] = lambda: self.sample_placement(rng, "unseen")
+        placed = [(receptacle[:2], self.receptacle.radius)]
+        poses = []
+        for (_, shape, _), sample in zip(self.objects(), draw, strict=True):
+            r = SHAPES[shape].radius
+            for _ in range(100):
+                x, y, yaw = sample()
+                if all(np.linalg.norm(np.array([x, y]) - p) >= r + q + self.GAP for p, q in placed):
                     break
-                placed.append((np.array([x, y]), r))
-                poses.append((x, y, yaw))
-            if len(poses) == len(self.objects()):
+            else:
+                return None
+            placed.append((np.array([x, y]), r))
+            poses.append((x, y, yaw))
+        return receptacle, poses
+
+    def _place(self, rng: np.random.Generator, region: str) -> None:
+        for _ in range(200):
+            layout = self._draw_layout(rng, region)
+            if layout is not None:
                 break
         else:
             raise RuntimeError(f"{self.TASK}: no clutter layout found in 200 tries")
+        (rx, ry, ryaw), poses = layout
         self.receptacle_pose = (float(rx), float(ry), float(ryaw))
         self.set_static_body("receptacle", (rx, ry, 0.0), ryaw)
         for (name, shape, _), (x, y, yaw) in zip(self.objects(), poses, strict=True):
