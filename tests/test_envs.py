@@ -206,8 +206,8 @@ def test_ood_episodes_draw_only_held_out_values():
 
 
 @pytest.mark.parametrize("split", SPLITS)
-def test_pick_ood_moves_target_and_receptacle_into_the_band_and_keeps_the_clutter(split):
-    env = _make_base("pick_soup", "L0", split, render=False, seed=5)
+def test_scatter_ood_moves_target_and_receptacle_into_the_band_and_keeps_the_clutter(split):
+    env = _make_base("pick_soup", "L0", split, render=False, seed=5, variant="scatter")
     edge = env.PLACEMENT.range_for("ood")[0]
     rec_edge = env.RECEPTACLE_PLACEMENT.range_for("ood")[0]
     for _ in range(8):

@@ -44,7 +44,7 @@ from dipole_trl.envs.randomization import (
 )
 from dipole_trl.envs.scene import FINGER_MAX, TABLE_HALF, TABLE_HEIGHT, SceneBuilder, yaw_quat
 
-__all__ = ["BENCHMARK_VERSION", "VARIANTS", "TabletopSim"]
+__all__ = ["BENCHMARK_VERSION", "TASK_VARIANTS", "VARIANTS", "TabletopSim"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,7 +67,7 @@ BENCHMARK_VERSION = 2
 VARIANTS: tuple[str, ...] = (
     "bowl", "cup", "drawer", "light", "unseen_region", "scatter", "shuffled"
 )  # fmt: skip
-_TASK_VARIANTS = ("bowl", "cup", "drawer", "scatter", "shuffled")
+TASK_VARIANTS = ("bowl", "cup", "drawer", "scatter", "shuffled")
 _SURFACE_GEOMS = {
     "wall": ("wall_n", "wall_s", "wall_e", "wall_w"),
     "floor": ("floor",),
@@ -171,7 +171,7 @@ class TabletopSim:
         self.level, self.split = check_level(level), check_split(split)
         if variant is not None:
             allowed = (
-                tuple(v for v in VARIANTS if v not in _TASK_VARIANTS)
+                tuple(v for v in VARIANTS if v not in TASK_VARIANTS)
                 + self.RECEPTACLE_VARIANTS
                 + self.LAYOUT_VARIANTS
             )

@@ -34,7 +34,7 @@ from tqdm import tqdm
 from dipole_trl.envs.core import episode_seed_of
 from dipole_trl.envs.make import TASKS, make_base_env
 from dipole_trl.envs.randomization import LEVELS, SPLITS
-from dipole_trl.envs.tabletop import VARIANTS
+from dipole_trl.envs.tabletop import TASK_VARIANTS, VARIANTS
 from dipole_trl.evaluation.blind import mean_action_sequence
 from dipole_trl.evaluation.suite import Cell, run_suite
 
@@ -43,10 +43,12 @@ __all__ = ["BEGIN", "END", "expert_demonstrations", "main", "table_rows"]
 BEGIN, END = "<!-- benchmark:begin -->", "<!-- benchmark:end -->"
 
 
-def expert_demonstrations(task: str, level: str, num: int, *, seed: int = 42) -> list[torch.Tensor]:
+def expert_demonstrations(
+    task: str, level: str, num: int, *, seed: int = 42, variant: str | None = None
+) -> list[torch.Tensor]:
     """Actions ``[L_i, Da]`` of the successful ones of the first ``num`` episodes of the
     demonstration stream ``seed`` (IID), played by the privileged expert without rendering."""
-    env = make_base_env(task, level, "iid", render=False, expert=True)
+    env = make_base_env(task, level, "iid", render=False, expert=True, variant=variant)
     out = []
     for index in range(num):
         env.reset_state(episode_seed_of(seed, index))
@@ -74,8 +76,19 @@ def table_rows(task: str, level: str, episodes: int, *, seed: int = 42, variants
         demonstrations=mean_action_sequence(demos),
         progress=False,
     )
-    variant_cells = [Cell(task, "L0", "iid", v, trials=episodes) for v in variants]
+    layouts = [v for v in variants if v in getattr(TASKS[task], "LAYOUT_VARIANTS", ())]
+    variant_cells = [Cell(task, "L0", "iid", v, trials=episodes) for v in variants if v not in layouts]
     rows += run_suite(None, variant_cells, seed=seed, baselines=["expert"], progress=False)
+    for v in layouts:  # a layout one trains on: expert and blind rows, both splits
+        demos = expert_demonstrations(task, "L0", episodes, seed=seed, variant=v)
+        rows += run_suite(
+            None,
+            [Cell(task, "L0", split, v, trials=episodes) for split in SPLITS],
+            seed=seed,
+            baselines=["expert", "blind"],
+            demonstrations=mean_action_sequence(demos),
+            progress=False,
+        )
     return rows
 
 
@@ -105,7 +118,22 @@ def _markdown(rows: list[dict], n: int, command: str, seconds: float) -> str:
             for s in SPLITS
         ]
         lines.append(f"| {task} | {level} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
-    variant_rows = [r for r in rows if r["variant"] is not None]
+    layout_rows = [r for r in rows if r["variant"] is not None and r["policy"] == "blind"]
+    if layout_rows:
+        lines += ["", "Layout variants at L0 (pick tasks; each trains and evaluates on its own layout):", ""]
+        lines += ["| task | variant | expert IID | expert OOD | blind IID | blind OOD |"]
+        lines += ["|---|---|---|---|---|---|"]
+        for task, v in dict.fromkeys((r["task"], r["variant"]) for r in layout_rows):
+            vals = [
+                rate[(task, "L0", s, v, p)]["success_rate"]
+                for p in ("expert", "blind")
+                for s in SPLITS
+            ]
+            lines.append(f"| {task} | {v} | " + " | ".join(f"{x:.2f}" for x in vals) + " |")
+    layouts = {(r["task"], r["variant"]) for r in layout_rows}
+    variant_rows = [
+        r for r in rows if r["variant"] is not None and (r["task"], r["variant"]) not in layouts
+    ]
     if variant_rows:
         variants = [v for v in VARIANTS if any(r["variant"] == v for r in variant_rows)]
         lines += ["", "Zero-shot variants, expert success at L0 (IID):", ""]
@@ -146,7 +174,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             else tuple(
                 v
                 for v in VARIANTS
-                if v not in ("bowl", "cup", "drawer") or v in TASKS[t].RECEPTACLE_VARIANTS
+                if v not in TASK_VARIANTS
+                or v in TASKS[t].RECEPTACLE_VARIANTS + getattr(TASKS[t], "LAYOUT_VARIANTS", ())
             )
         )
         for i, lv in enumerate(args.levels):
