@@ -154,6 +154,9 @@ class Config:
     """Also replay the mean demonstration open loop (the blind baseline)."""
     eval_untrained: bool = True
     """Also evaluate the same network with its initial weights: a task it solves measures nothing."""
+    eval_baseline_trials: int = 0
+    """Trials per split of the untrained and blind rows (the first episodes of the same
+    stream); 0: --eval-trials. The untrained network costs as much as the trained one."""
     eval_raw: bool = False
     """Also evaluate the trained weights without EMA (no masking); short runs' EMA can trail them."""
     num_videos: int = 2
@@ -501,6 +504,7 @@ def main(cfg: Config) -> dict | None:
         demonstrations=buffer,
         video_dir=out / "videos",
         num_videos=cfg.num_videos,
+        baseline_trials=cfg.eval_baseline_trials or None,
         **suite,
     )
     if cfg.eval_raw:

@@ -180,3 +180,27 @@ def test_results_carry_the_benchmark_version_of_their_suite(tmp_path, monkeypatc
     table = write_results(tmp_path / "tt.json", [], task="close_box")
     assert read_results(mw)["benchmark_version"] == BENCHMARK_VERSION + 5
     assert read_results(table)["benchmark_version"] == BENCHMARK_VERSION
+
+
+def test_baseline_trials_cap_only_the_baseline_rows():
+    cells = [Cell("close_box", "L0", "iid", trials=4)]
+    full = run_suite(None, cells, baselines=["expert"], num_envs=2, progress=False)
+    capped = run_suite(
+        None, cells, baselines=["expert"], num_envs=2, progress=False, baseline_trials=2
+    )
+    assert full[0]["trials"] == 4 and capped[0]["trials"] == 2
+    policy = _tiny()
+    rows = run_suite(
+        policy,
+        cells,
+        baselines=["untrained"],
+        untrained=_tiny(),
+        num_envs=2,
+        progress=False,
+        max_steps=4,
+        baseline_trials=2,
+    )
+    assert [(r["policy"], r["trials"]) for r in rows] == [("trained", 4), ("untrained", 2)]
+    assert rows[0]["diverged"] == 0
+    with pytest.raises(ValueError, match="baseline_trials: got 0"):
+        run_suite(None, cells, baselines=["expert"], baseline_trials=0)

@@ -149,6 +149,7 @@ def _row(result: Mapping[str, Any], *, policy: str, model: str | None, stream: i
         "successes",
         "success_rate",
         "mean_episode_length",
+        "diverged",
         "seconds",
         "videos",
     )
@@ -171,6 +172,7 @@ def run_suite(
     num_videos: int = 0,
     progress: bool = True,
     max_steps: int | None = None,
+    baseline_trials: int | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluates ``policy`` on every cell and the baselines once per scene; returns the rows.
 
@@ -187,11 +189,15 @@ def run_suite(
             sequences) and ``"expert"``.
         num_envs, parallel, progress, max_steps: as in :func:`evaluate`.
         video_dir, num_videos: rollout videos of the unmasked policy rows.
+        baseline_trials: at most this many trials for the baseline rows (the first episodes
+            of the same stream); ``None``: as many as the scene's cells. The untrained
+            network costs as much per episode as the trained one and, on a task it cannot
+            solve, plays every episode to the time limit: fewer trials make it cheap.
 
     Returns:
         One row per cell for the policy, then per scene one row per baseline (module
         docstring); trials of a row are those of its cell (the largest of a scene's cells
-        for its baselines).
+        for its baselines, capped by ``baseline_trials``).
 
     Raises:
         ValueError: an unknown baseline, or one whose input is missing.
@@ -199,6 +205,8 @@ def run_suite(
     unknown = [b for b in baselines if b not in BASELINES]
     if unknown:
         raise ValueError(f"baselines: got {unknown}, expected any of {list(BASELINES)}")
+    if baseline_trials is not None and baseline_trials < 1:
+        raise ValueError(f"baseline_trials: got {baseline_trials}, expected >= 1 or None")
     if "untrained" in baselines and untrained is None:
         raise ValueError(
             "baselines: 'untrained' needs untrained=<the network at its initial weights>"
@@ -233,6 +241,8 @@ def run_suite(
         )
         rows.append(_row(result, policy="trained", model=model, stream=stream))
     for (task, level, split, variant), trials in scenes.items():
+        if baseline_trials is not None:
+            trials = min(trials, baseline_trials)
         common = dict(
             task=task,
             level=level,
