@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 from _policy_utils import ACTION_DIM, PROPRIO_DIM, make_obs, make_small_policy
@@ -390,3 +391,24 @@ def test_proprio_noise_has_its_std_in_training_and_is_off_at_inference():
 def test_bad_proprio_noise_is_named(value):
     with pytest.raises(ConfigError, match="proprio_noise: got .*expected a finite number >= 0"):
         make_small_policy("pc_dp3", proprio_noise=value)
+
+
+def test_spatial_softmax_pooling_finds_a_bright_spot_and_trains_the_resnet():
+    from dipole_trl.modules.encoders import ResNet18Encoder, SpatialSoftmax
+
+    pool = SpatialSoftmax(1, 1)
+    torch.nn.init.ones_(pool.keypoints.weight)
+    torch.nn.init.zeros_(pool.keypoints.bias)
+    feature = torch.zeros(1, 1, 5, 5)
+    feature[0, 0, 4, 0] = 50.0  # bottom-left pixel
+    np.testing.assert_allclose(pool(feature).detach().numpy(), [[-1.0, 1.0]], atol=1e-4)
+    enc = ResNet18Encoder(pool="spatial_softmax")
+    out = enc(torch.randn(2, 3, 96, 96))
+    assert out.shape == (2, 512)
+    out.square().sum().backward()
+    assert enc.net.conv1.weight.grad.abs().sum() > 0
+    policy = make_policy("dipole", action_dim=9, proprio_dim=9, image_size=64, rgb_pool="spatial_softmax")
+    assert policy.config.rgb_pool == "spatial_softmax"
+    assert make_policy("dipole", action_dim=9, proprio_dim=9).config.rgb_pool == "avg"
+    with pytest.raises(ConfigError, match="rgb_pool"):
+        make_policy("pc_dp3", action_dim=9, proprio_dim=9, rgb_pool="avg")

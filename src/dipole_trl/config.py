@@ -140,6 +140,9 @@ class PolicyConfig:
     # -- encoders
     rgb_in_channels: int | None = None
     """Model-dependent: input channels of the ResNet-18 (3)."""
+    rgb_pool: Literal["avg", "spatial_softmax"] | None = None
+    """Model-dependent (models with a ResNet-18): ``"avg"``, the paper's global average
+    pooling (the default), or ``"spatial_softmax"``, Diffusion Policy's 32 keypoints."""
     crop_size: int | None = None
     """Model-dependent (models with an image): Diffusion Policy's augmentation, a random
     ``crop_size`` square of each frame in training and the centred one at inference
@@ -355,6 +358,7 @@ class PolicyConfig:
         baseline = spec.get("encoder")
         resolve("rgb_in_channels", spec["rgb"] and not spec.get("depth", False), 3)
         resolve("crop_size", spec["rgb"], 0)
+        resolve("rgb_pool", spec["rgb"] and baseline in (None, "resnet18"), "avg")
         resolve("max_depth", spec.get("depth", False), 3.0)
         resolve("vit_config", baseline in ("vit", "multimae"), "base")
         resolve("spunet_config", baseline == "spunet", "ponderv2")
@@ -421,6 +425,11 @@ class PolicyConfig:
                 "crop_size",
                 f"0 (no crop) or >= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
             )
+        need(
+            self.rgb_pool in (None, "avg", "spatial_softmax"),
+            "rgb_pool",
+            "'avg' (the paper) or 'spatial_softmax'",
+        )
         need(self.sampler in get_args(SamplerName), "sampler", f"one of {get_args(SamplerName)}")
         need(
             self.dropout_granularity in (None, *get_args(Granularity)),

@@ -491,6 +491,7 @@ def _build(cfg: PolicyConfig) -> DiffusionPolicy:
             image_size=cfg.crop_size or cfg.image_size,  # what the encoder sees
             proprio_feature_dim=cfg.proprio_feature_dim,
             max_depth=cfg.max_depth or 3.0,
+            rgb_pool=cfg.rgb_pool or "avg",
             vit_config=cfg.vit_config or "base",
             spunet_config=cfg.spunet_config or "ponderv2",
             voxel_size=cfg.voxel_size or 0.005,
@@ -499,7 +500,7 @@ def _build(cfg: PolicyConfig) -> DiffusionPolicy:
         return _assemble(cfg, obs_encoder)
     rgb_encoder = point_encoder = dropout = fusion = None
     if cfg.uses_rgb:
-        rgb_encoder = ResNet18Encoder(in_channels=cfg.rgb_in_channels)
+        rgb_encoder = ResNet18Encoder(in_channels=cfg.rgb_in_channels, pool=cfg.rgb_pool or "avg")
     if cfg.uses_points:
         in_channels = 6 if cfg.uses_point_color else 3
         point_encoder = PointNetEncoder(in_channels=in_channels, out_dim=cfg.point_feature_dim)

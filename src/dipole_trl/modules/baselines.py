@@ -51,6 +51,7 @@ def build_observation_encoder(
     spunet_config: Literal["ponderv2", "cpu"] = "ponderv2",
     voxel_size: float = 0.005,
     point_feature_dim: int = 128,
+    rgb_pool: Literal["avg", "spatial_softmax"] = "avg",
 ) -> ObservationEncoder:
     """The observation encoder of one baseline (table in the module docstring).
 
@@ -65,6 +66,7 @@ def build_observation_encoder(
         spunet_config: ``"ponderv2"`` (paper scale) or ``"cpu"`` for ``pc_ponderv2``.
         voxel_size: ``pc_ponderv2``'s voxel edge in metres.
         point_feature_dim: ``pc_ponderv2``'s pooled feature (128).
+        rgb_pool: ``rgbd_resnet18``'s pooling (``"avg"``, or ``"spatial_softmax"``).
 
     Returns:
         An :class:`ObservationEncoder`: ``(proprio [*B, To, Dp], rgb=[*B, To, 3, H, W],
@@ -92,7 +94,7 @@ def build_observation_encoder(
         )
         return ObservationEncoder(proprio, point_encoder=point)
     if name == "rgbd_resnet18":
-        image = ResNet18Encoder(in_channels=4)
+        image = ResNet18Encoder(in_channels=4, pool=rgb_pool)
     elif name == "rgbd_vit":
         image = RGBDViTEncoder(image_size, config=vit_config)
     else:

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torchvision.models import resnet18
 
-__all__ = ["ResNet18Encoder", "PointNetEncoder", "ProprioEncoder"]
+__all__ = ["ResNet18Encoder", "SpatialSoftmax", "PointNetEncoder", "ProprioEncoder"]
 
 
 def _group_norm(num_channels: int) -> nn.GroupNorm:
@@ -23,14 +23,56 @@ def _group_norm(num_channels: int) -> nn.GroupNorm:
     return nn.GroupNorm(num_channels // 16, num_channels)
 
 
+class SpatialSoftmax(nn.Module):
+    """Keypoints of a feature map: a 1x1 convolution to ``K`` maps, a softmax over each
+    map's pixels, and the expected ``(x, y)`` of each in ``[-1, 1]`` (Levine et al. 2016).
+
+    Diffusion Policy pools its ResNet this way (through robomimic, which this project does
+    not depend on: its pins are older than ours); the op is a softmax and two weighted sums.
+
+    Args:
+        in_channels: channels ``C`` of the feature map.
+        num_keypoints: ``K``.
+
+    Shapes:
+        features: ``[N, C, h, w]``; returns ``[N, 2 K]`` (``x`` then ``y`` per keypoint).
+
+    Examples:
+        >>> import torch
+        >>> SpatialSoftmax(512, 32)(torch.randn(2, 512, 3, 3)).shape
+        torch.Size([2, 64])
+    """
+
+    def __init__(self, in_channels: int, num_keypoints: int = 32) -> None:
+        super().__init__()
+        self.keypoints = nn.Conv2d(in_channels, num_keypoints, kernel_size=1)
+        self.num_keypoints = num_keypoints
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        maps = self.keypoints(features).float()
+        n, k, h, w = maps.shape
+        attention = maps.reshape(n, k, h * w).softmax(dim=-1)
+        ys, xs = torch.meshgrid(
+            torch.linspace(-1.0, 1.0, h, device=maps.device),
+            torch.linspace(-1.0, 1.0, w, device=maps.device),
+            indexing="ij",
+        )
+        x = attention @ xs.reshape(-1)
+        y = attention @ ys.reshape(-1)
+        return torch.stack([x, y], dim=-1).reshape(n, 2 * k).to(features.dtype)
+
+
 class ResNet18Encoder(nn.Module):
     """ResNet-18 trained from scratch, every BatchNorm replaced by GroupNorm(C/16, C).
 
-    The classification head is dropped; global average pooling gives a 512-d feature.
-    With ``in_channels=3`` the network has exactly 11,176,512 parameters.
+    The classification head is dropped; global average pooling gives a 512-d feature (the
+    paper's). ``pool="spatial_softmax"`` pools as Diffusion Policy does instead: 32
+    keypoints of the last feature map (:class:`SpatialSoftmax`), projected to 512-d. With
+    ``in_channels=3`` and average pooling the network has exactly 11,176,512 parameters.
 
     Args:
         in_channels: input channels; 3 for RGB, 4 for the RGB-D baseline.
+        pool: ``"avg"`` (the paper) or ``"spatial_softmax"`` (Diffusion Policy).
 
     Shapes:
         image: float ``[*B, in_channels, H, W]`` (already normalized), H, W >= 32.
@@ -45,14 +87,20 @@ class ResNet18Encoder(nn.Module):
 
     out_dim = 512
 
-    def __init__(self, in_channels: int = 3) -> None:
+    def __init__(self, in_channels: int = 3, pool: str = "avg") -> None:
         super().__init__()
+        if pool not in ("avg", "spatial_softmax"):
+            raise ValueError(f"pool: got {pool!r}, expected 'avg' or 'spatial_softmax'")
         net = resnet18(weights=None, norm_layer=_group_norm)
         if in_channels != 3:
             net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
         net.fc = nn.Identity()
+        if pool == "spatial_softmax":  # torchvision's forward: avgpool, flatten, fc
+            net.avgpool = SpatialSoftmax(512, 32)
+            net.fc = nn.Linear(64, self.out_dim)
         self.net = net
         self.in_channels = in_channels
+        self.pool = pool
         # channels-last (NHWC) is the layout oneDNN's and cuDNN's bf16 convolutions run
         # natively; in NCHW every convolution reorders its input (docs/performance.md)
         self.set_memory_format(torch.channels_last)
