@@ -34,7 +34,6 @@ import argparse
 import json
 import platform
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -44,11 +43,9 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-sys.path.insert(0, str(Path(__file__).parent))  # bench/_presets.py, also when imported by path
-from _presets import preset_policy_fields  # noqa: E402
-
 from dipole_trl import DiffusionLoss, keys, make_optimizer, make_policy
 from dipole_trl.data import DemonstrationBuffer, DemonstrationWriter
+from dipole_trl.run_config import preset_policy_fields
 from dipole_trl.training import autocast_dtype
 from dipole_trl.transforms.point_cloud import depth_to_point_cloud
 
@@ -63,7 +60,7 @@ REQUIRED_ROWS = (
     "quick preset, 200 training steps",
 )
 PAPER = dict()  # PolicyConfig's defaults are the paper's Table S1
-QUICK = preset_policy_fields("quick")  # the recipe's own, read from the recipe
+QUICK = preset_policy_fields("quick")  # the training job's own preset
 TINY = dict(image_size=32, num_points=64, down_dims=(16, 32, 64))
 
 

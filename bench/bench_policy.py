@@ -24,12 +24,13 @@ import statistics
 import time
 
 import torch
-from _presets import preset_policy_fields, recipe_preset
 from tensordict import TensorDict
 
 from dipole_trl import EMA, DiffusionLoss, keys, make_lr_scheduler, make_optimizer, make_policy
 from dipole_trl.checkpoint import build_policy
 from dipole_trl.policy import count_parameters
+from dipole_trl.run_config import PRESETS as RUN_PRESETS
+from dipole_trl.run_config import TrainConfig, preset_policy_fields
 from dipole_trl.training import autocast_dtype
 
 PRESETS = {
@@ -233,10 +234,10 @@ def compare_step(name: str, repeats: int, fp32_reference: bool = False) -> None:
     ``fp32_reference`` adds the plain step in fp32, whatever the preset's precision
     resolves to here: what the library ran on this CPU before ``auto`` chose bf16 for it.
     """
-    (policy_fields, run_fields), Config = recipe_preset(name)
-    batch_size = run_fields.get("batch_size", Config.batch_size)
-    precision = run_fields.get("precision", Config.precision)
-    lr = run_fields.get("lr", Config.lr)
+    run_fields = RUN_PRESETS[name][1]
+    batch_size = run_fields.get("batch_size", TrainConfig.batch_size)
+    precision = run_fields.get("precision", TrainConfig.precision)
+    lr = run_fields.get("lr", TrainConfig.lr)
     amp = autocast_dtype(precision, "cpu")
     fields = preset_policy_fields(name, "dipole")
     steps = {}
@@ -306,6 +307,7 @@ def main() -> None:
         "--compare-step",
         metavar="RECIPE_PRESET",
         default=None,
+        choices=sorted(RUN_PRESETS),
         help="only time the plain against the optimized training step of a recipe preset",
     )
     parser.add_argument(

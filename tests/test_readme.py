@@ -1,7 +1,6 @@
 """The README's commands and quickstart are what a newcomer runs: keep them working."""
 
 import re
-import sys
 from pathlib import Path
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
@@ -22,14 +21,9 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_the_readme_names_the_recipes_true_default_preset():
-    import importlib.util
+    from dipole_trl.train import parse_config
 
-    path = Path(__file__).resolve().parents[1] / "recipes" / "offline_dipole.py"
-    spec = importlib.util.spec_from_file_location("offline_dipole", path)
-    recipe = importlib.util.module_from_spec(spec)
-    sys.modules["offline_dipole"] = recipe  # dataclasses resolve their module by name
-    spec.loader.exec_module(recipe)
-    cfg = recipe.parse_config([])
+    cfg = parse_config([])
     assert cfg.preset == "quick" and "at its default preset, `quick`" in README
     # the quick preset's values, not the paper's, reach the run when no flag is given
     assert (cfg.policy.image_size, cfg.policy.n_obs_steps, cfg.batch_size) == (64, 1, 32)

@@ -1,4 +1,5 @@
-"""The recipe as a user runs it: subprocesses of recipes/offline_dipole.py, smoke preset."""
+"""The training job as a user runs it: subprocesses of recipes/offline_dipole.py and
+``python -m dipole_trl.train``, and ``dipole_trl.train.train`` from Python; smoke preset."""
 
 import csv
 import json
@@ -358,3 +359,20 @@ def test_a_pretrained_multimae_encoder_reaches_the_run_and_is_recorded(data_dir,
         ckpt,
     )
     assert pretrained_from(load_policy(out / "checkpoint.pt")) == str(ckpt)
+
+
+def test_the_package_job_is_the_recipes_job(uninterrupted, data_dir, tmp_path):
+    # python -m dipole_trl.train parses the same flags and names the same errors
+    proc = _run("--preset", "fast", module="dipole_trl.train", check=False)
+    assert proc.returncode != 0 and "--preset: got 'fast', expected one of" in proc.stderr
+    # and train(cfg) from Python trains exactly what the recipe trained
+    from dipole_trl.run_config import preset_config
+    from dipole_trl.train import train
+
+    out = tmp_path / "in_process"
+    cfg = preset_config("smoke", out=str(out), data_dir=str(data_dir), skip_eval=True)
+    summary = train(cfg)
+    assert summary["steps"] == 10 and summary["ranks"] == 1
+    assert _losses(out) == _losses(uninterrupted)
+    stored = json.loads((out / "config.json").read_text())
+    assert stored["preset"] == "smoke" and stored["variant"] is None

@@ -16,11 +16,12 @@ Usage::
     # then the paper's tables from the cells' results.json
     python -m dipole_trl.experiments.tables runs/grid --out docs/grid_tables.md
 
-Each cell runs ``sys.executable recipes/offline_dipole.py --preset P --model M --task T
+Each cell runs ``sys.executable -m dipole_trl.train --preset P --model M --task T
 --level L --seed S --out DIR/<model>/<task>-<level>/seed<S> --data-dir DIR/data --resume
-[extra flags]`` as a subprocess; the recipe trains, evaluates IID and OOD (and its
-baselines) and writes the cell's ``results.json``. ``/`` in a task name (MetaWorld's
-``metaworld/<name>``) becomes ``-`` in the cell's directory.
+[extra flags]`` as a subprocess (the installed package's training job, also from a
+wheel; ``--recipe FILE`` runs a recipe script with the same flags instead); it trains,
+evaluates IID and OOD (and its baselines) and writes the cell's ``results.json``. ``/``
+in a task name (MetaWorld's ``metaworld/<name>``) becomes ``-`` in the cell's directory.
 
 Resuming, at cell granularity:
 
@@ -44,7 +45,7 @@ field; so is an unknown model, task or level, before anything runs, listing the 
 names. The command prints one JSON line ``{"done", "skipped", "failed"}`` (cell
 directories) and exits 1 when a cell did not finish.
 
-Ray: the workers must import ``dipole_trl`` and see ``DIR`` and the recipe at the same
+Ray: the workers must import ``dipole_trl`` and see ``DIR`` (and a ``--recipe``) at the same
 paths (a shared file system); results are written by the worker into ``DIR``. Training one
 cell over several GPUs stays ``torchrun``'s job (see the recipe).
 """
@@ -73,7 +74,8 @@ GRID_FORMAT = "dipole_trl.grid"
 GRID_VERSION = 1
 #: Characters of a failed run's output kept in its ``status.json``.
 ERROR_TAIL_CHARS = 4000
-_DEFAULT_RECIPE = Path(__file__).resolve().parents[3] / "recipes" / "offline_dipole.py"
+#: The job each cell runs when no ``--recipe`` is given: ``python -m dipole_trl.train``.
+TRAIN_MODULE = "dipole_trl.train"
 
 
 class GridError(ValueError):
@@ -187,13 +189,17 @@ def cell_command(
     root: Path,
     config: GridConfig,
     data_dir: Path,
-    recipe: Path,
+    recipe: Path | None = None,
     device: str | None = None,
 ) -> list[str]:
-    """The recipe invocation of ``cell`` (always ``--resume``: a fresh cell starts at step 0)."""
+    """The training invocation of ``cell`` (always ``--resume``: a fresh cell starts at step 0).
+
+    ``python -m dipole_trl.train``, or the script ``recipe`` when one is given.
+    """
+    job = ["-m", TRAIN_MODULE] if recipe is None else [str(recipe)]
     cmd = [
         sys.executable,
-        str(recipe),
+        *job,
         "--preset", config.preset,
         "--model", cell.model,
         "--task", cell.task,
@@ -220,7 +226,7 @@ def run_cell(
     root: str | os.PathLike,
     config: GridConfig,
     data_dir: str | os.PathLike,
-    recipe: str | os.PathLike,
+    recipe: str | os.PathLike | None = None,
     device: str | None = None,
 ) -> dict[str, Any]:
     """Runs one cell's recipe as a subprocess and returns (and writes) its ``status.json``.
@@ -236,7 +242,8 @@ def run_cell(
     results = out / "results.json"
     if results.exists():  # unreadable or of another cell: never counted, kept for a look
         os.replace(results, out / "results.json.corrupt")
-    cmd = cell_command(cell, root, config, Path(data_dir), Path(recipe), device)
+    recipe = None if recipe is None else Path(recipe)
+    cmd = cell_command(cell, root, config, Path(data_dir), recipe, device)
     status = {
         **asdict(cell),
         "state": "running",
@@ -292,8 +299,9 @@ def _run_ray(cells, root, config, data_dir, recipe, address: str | None) -> list
         # One cell per Ray task; the cell's subprocess sees the GPU Ray assigned it.
         task = ray.remote(num_cpus=1, num_gpus=1 if gpus else 0, max_retries=0)(run_cell)
         device = "cuda" if gpus else None
+        script = None if recipe is None else str(recipe)
         refs = {
-            task.remote(c, str(root), config, str(data_dir), str(recipe), device): c for c in cells
+            task.remote(c, str(root), config, str(data_dir), script, device): c for c in cells
         }
         statuses: dict[Cell, dict[str, Any]] = {}
         pending = list(refs)
@@ -341,7 +349,8 @@ def run_grid(
         engine (str): ``"local"`` (one cell after another) or ``"ray"``.
         address (str, optional): the Ray cluster; ``None`` / ``"local"``: a new local instance.
         data_dir (path, optional): demonstrations (default ``out/data``).
-        recipe (path, optional): the recipe (default this checkout's ``recipes/offline_dipole.py``).
+        recipe (path, optional): a recipe script run with the cell's flags (default
+            ``python -m dipole_trl.train``, the package's job).
 
     Raises:
         GridError: an unknown name, or ``out`` holds a grid of another preset / flags.
@@ -355,11 +364,13 @@ def run_grid(
         --levels: unknown level 'L9'
     """
     check_names(models, tasks, levels, seeds)
-    recipe = Path(recipe) if recipe is not None else _DEFAULT_RECIPE
-    if not recipe.is_file():
-        raise GridError(
-            f"--recipe: {recipe} is not a file; pass the path of recipes/offline_dipole.py"
-        )
+    if recipe is not None:
+        recipe = Path(recipe).resolve()
+        if not recipe.is_file():
+            raise GridError(
+                f"--recipe: {recipe} is not a file; pass a recipe script such as "
+                "recipes/offline_dipole.py, or leave --recipe out for python -m dipole_trl.train"
+            )
     root = Path(out).resolve()
     data_dir = Path(data_dir).resolve() if data_dir is not None else root / "data"
     config = GridConfig(preset=preset, extra=tuple(extra))
@@ -416,7 +427,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="Ray cluster address; 'local' or none: a new instance on 127.0.0.1",
     )
     parser.add_argument("--data-dir", default=None, help="demonstrations (default OUT/data)")
-    parser.add_argument("--recipe", default=None, help=f"the recipe (default {_DEFAULT_RECIPE})")
+    parser.add_argument(
+        "--recipe",
+        default=None,
+        help=f"a recipe script run with each cell's flags (default python -m {TRAIN_MODULE})",
+    )
     args = parser.parse_args(argv)
     try:
         summary = run_grid(

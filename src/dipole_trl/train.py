@@ -1,0 +1,431 @@
+"""DIPOLE, offline: demonstrations -> training -> evaluation in simulation, as one job.
+
+Usage::
+
+    # the README's main command: generate demos, train, evaluate (2-core CPU, ~30 min)
+    python -m dipole_trl.train --preset quick --task close_box --level L0 --out runs/quick
+
+    # the whole pipeline in about a minute (tests)
+    python -m dipole_trl.train --preset smoke --out runs/smoke
+
+    # the paper's Table S1 (GPU), a baseline or an ablation a flag away
+    python -m dipole_trl.train --preset paper --task pick_butter --level L2 --device cuda
+    python -m dipole_trl.train --preset paper --model rgb_resnet18
+    python -m dipole_trl.train --preset paper --model dipole_no_dropout
+
+    # continue an interrupted run exactly where its last checkpoint left it
+    python -m dipole_trl.train --preset quick --out runs/quick --resume
+
+    # data-parallel training (gloo on CPU, NCCL on GPUs), rank 0 logs and saves
+    torchrun --nproc_per_node=2 -m dipole_trl.train --preset smoke --out runs/ddp
+
+    # evaluate any saved checkpoint on any task, level and split
+    python recipes/evaluate_checkpoint.py runs/quick/checkpoint.pt --task close_box --split ood
+
+``recipes/offline_dipole.py`` runs the same job with the same flags. The default preset
+is ``quick``. Every field of :class:`~dipole_trl.run_config.TrainConfig` and of the
+policy's :class:`~dipole_trl.config.PolicyConfig` is a flag (``--model``, ``--down-dims
+64 128 256``, ``--no-eval-masked``; ``--help`` lists them); ``--preset`` sets several at
+once and the other flags override it. Outputs in ``--out``: ``results.json``,
+``results.md``, ``success.png``, ``videos/``, ``checkpoint.pt`` (final, EMA included),
+``checkpoints/step_*.pt``, ``logs/`` (CSV or wandb), ``config.json``.
+
+From Python, :func:`train` runs a :class:`TrainConfig` and returns its summary::
+
+    from dipole_trl.run_config import preset_config
+    from dipole_trl.train import train
+    report = train(preset_config("smoke", out="runs/smoke"))
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import tyro
+from tqdm import tqdm
+
+from dipole_trl.checkpoint import (
+    build_policy,
+    get_rng_state,
+    latest_checkpoint,
+    restore_training_state,
+    save_checkpoint,
+    training_state,
+)
+from dipole_trl.config import ConfigError, PolicyConfig
+from dipole_trl.data import DemonstrationBuffer
+from dipole_trl.data.demos import ensure_demonstrations
+from dipole_trl.evaluation import make_cells, plot_success, results_table, run_suite, write_results
+from dipole_trl.keys import ACTION_KEY, PROPRIO_KEY
+from dipole_trl.modules.baselines import pretrained_from
+from dipole_trl.objectives import DiffusionLoss
+from dipole_trl.pretrain import load_pretrained_encoder
+from dipole_trl.run_config import PRESETS, TrainConfig, preset_config
+from dipole_trl.training import (
+    EMA,
+    autocast_dtype,
+    encoder_grad_norms,
+    make_logger,
+    make_lr_scheduler,
+    make_optimizer,
+)
+
+__all__ = ["PRESETS", "TrainConfig", "main", "parse_config", "train"]
+
+
+def parse_config(argv: Sequence[str] | None = None) -> TrainConfig:
+    """``--preset`` and ``--model`` first (they set the defaults), then every flag over them.
+
+    Exits (``SystemExit``) naming the flag on a bad value.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default=TrainConfig.preset)
+    pre.add_argument("--model", default=PolicyConfig.model)
+    known, _ = pre.parse_known_args(argv)
+    if known.preset not in PRESETS:
+        raise SystemExit(f"--preset: got {known.preset!r}, expected one of {sorted(PRESETS)}")
+    try:
+        PolicyConfig.for_model(known.model)
+    except ConfigError as err:
+        raise SystemExit(f"--model: {err}") from None
+    try:
+        default = preset_config(known.preset, known.model)
+        # the policy is the run's one nested config: its flags carry no prefix
+        cfg = tyro.cli(
+            TrainConfig,
+            default=default,
+            args=argv,
+            description=__doc__,
+            config=(tyro.conf.OmitArgPrefixes,),
+        )
+    except ConfigError as err:  # a contradictory flag, named by the config
+        raise SystemExit(f"error: {err}") from None
+    if not 0 <= cfg.seed < 2**31:
+        raise SystemExit(f"--seed: got {cfg.seed}, expected 0 <= seed < 2**31")
+    if not cfg.dart_noise >= 0.0:
+        raise SystemExit(f"--dart-noise: got {cfg.dart_noise}, expected metres >= 0")
+    if cfg.dart_steps < 0 or (cfg.dart_steps and not cfg.dart_noise > 0.0):
+        raise SystemExit(
+            f"--dart-steps: got {cfg.dart_steps} with --dart-noise {cfg.dart_noise}, "
+            "expected steps >= 0, and a noise > 0 when steps > 0"
+        )
+    return cfg
+
+
+def git_commit() -> str | None:
+    """The checkout's commit, or None (an installed wheel, no git)."""
+    cmd = ["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError:
+        return None
+    return proc.stdout.strip() if proc.returncode == 0 and proc.stdout.strip() else None
+
+
+def train(cfg: TrainConfig) -> dict | None:
+    """Runs ``cfg``: demonstrations, training, evaluation; returns the results report.
+
+    The report is ``results.json``'s content; with ``skip_eval`` (and on ranks other
+    than 0) the training summary; ``None`` when stopped early by the test hook
+    ``DIPOLE_TRL_STOP_AT_STEP``.
+    """
+    # ------------------------------------------------------------------ distributed
+    world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+    device = torch.device(cfg.device)
+    if world > 1:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+    if cfg.batch_size % world:
+        raise ValueError(f"--batch-size {cfg.batch_size} must be divisible by the {world} ranks")
+    amp_dtype = autocast_dtype(cfg.precision, device)  # None: plain fp32
+    is_main, commit, out = rank == 0, git_commit(), Path(cfg.out)
+    run_config = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict()}
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(run_config, indent=2))
+    # A test hook, not a user option: stop after this step as if the job were killed.
+    stop_at_step = int(os.environ.get("DIPOLE_TRL_STOP_AT_STEP", "0"))
+
+    # ------------------------------------------------------------------ seed
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+
+    # ------------------------------------------------------------------ demonstrations
+    # Generated once by the scripted expert (rank 0); reused by every later run.
+    layout = dict(
+        image_size=cfg.policy.image_size,
+        num_points=cfg.policy.num_points,
+        seed=cfg.seed,
+        dart_noise=cfg.dart_noise,
+        dart_steps=cfg.dart_steps,
+    )
+    if cfg.variant is not None:  # the task's own layout otherwise (dataset names unchanged)
+        layout["variant"] = cfg.variant
+    if is_main:
+        data = ensure_demonstrations(
+            cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, workers=cfg.gen_workers, **layout
+        )
+    if world > 1:
+        dist.barrier()
+    data = ensure_demonstrations(cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, **layout)
+
+    # ------------------------------------------------------------------ demo buffer
+    # Each rank samples its own shard of the demonstrations; one background thread
+    # prefetches (pinned batches, copied to the GPU without blocking), and the buffer's
+    # state_dict is that of the batches returned, so resumption stays exact.
+    # The window and the keys read come from the policy config: they cannot disagree.
+    trained_on = list(range(cfg.num_demos))
+    prefetch = cfg.prefetch if cfg.prefetch >= 0 else int(device.type == "cuda")
+    buffer = DemonstrationBuffer.for_policy(
+        data,
+        cfg.policy,
+        batch_size=cfg.batch_size // world,
+        prefetch=prefetch or None,
+        device=device,
+        seed=cfg.seed + rank,
+        episodes=trained_on[rank::world],
+    )
+    stats = buffer.normalizer_stats(episodes=trained_on)  # of the episodes trained on
+
+    # ------------------------------------------------------------------ policy
+    policy_cfg = cfg.policy.replace(
+        action_dim=int(stats[ACTION_KEY]["min"].numel()),
+        proprio_dim=int(stats[PROPRIO_KEY]["min"].numel()),
+    )
+    policy = build_policy(policy_cfg)  # same seed on every rank: same initial weights
+    policy.set_normalization(stats)
+    if cfg.pretrained:  # before the EMA copy and the optimizer see the weights
+        load_pretrained_encoder(policy, cfg.pretrained)
+    policy.to(device)
+
+    # ------------------------------------------------------------------ loss, optimizer, EMA
+    loss_module = DiffusionLoss(policy)
+    rgb_lr = cfg.rgb_lr > 0 and policy.obs_encoder.uses_rgb
+    optimizer = make_optimizer(
+        policy,
+        lr=cfg.lr,
+        betas=tuple(cfg.betas),
+        weight_decay=cfg.weight_decay,
+        module_lr={"obs_encoder.rgb_encoder": cfg.rgb_lr} if rgb_lr else None,
+    )
+    scheduler = make_lr_scheduler(
+        optimizer, num_training_steps=cfg.total_steps, num_warmup_steps=cfg.warmup_steps
+    )
+    ema = EMA(policy, power=cfg.ema_power, max_decay=cfg.ema_max_decay)
+    # DDP wraps the loss: its forward is the one call that touches every parameter.
+    train_loss = loss_module
+    if world > 1:
+        ids = [device] if device.type == "cuda" else None
+        train_loss = torch.nn.parallel.DistributedDataParallel(loss_module, device_ids=ids)
+
+    # ------------------------------------------------------------------ resume
+    step, latest = 0, latest_checkpoint(out)
+    if cfg.resume and latest is not None:
+        step = restore_training_state(
+            latest,
+            config=policy_cfg,
+            policy=policy,
+            ema=ema,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            sampler=buffer,
+            rank=rank,
+            map_location=device,
+        )
+        if is_main:
+            print(json.dumps({"resumed_from": str(latest), "step": step}))
+    elif cfg.resume and is_main:
+        print(json.dumps({"resume": "no checkpoint found, starting fresh", "out": str(out)}))
+    if step == 0:  # per-rank stream for noise, diffusion steps and dropout masks
+        torch.manual_seed(cfg.seed + rank)
+
+    # ------------------------------------------------------------------ logger
+    logger = None
+    if is_main:
+        logger = make_logger(cfg.logger, out / "logs", name=out.name, online=cfg.wandb_online)
+        logger.log_hparams({k: str(v) for k, v in run_config.items()})
+
+    def gather(obj):  # every rank's state, so that each resumes its own stream
+        gathered = [None] * world
+        return obj if world == 1 else (dist.all_gather_object(gathered, obj) or gathered)
+
+    def save(path: Path) -> None:
+        state = training_state(
+            config=policy_cfg,
+            policy=policy,
+            ema=ema,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            step=step,
+            sampler_state=gather(buffer.state_dict()),
+            rng=gather(get_rng_state()),
+            run_config=run_config,
+            extra={"commit": commit, "dataset": str(data)},
+        )
+        if is_main:
+            save_checkpoint(path, state)
+
+    # ------------------------------------------------------------------ training loop
+    policy.train()
+    bar = tqdm(
+        total=cfg.total_steps, initial=step, desc="train", disable=not is_main, dynamic_ncols=True
+    )
+    loss = None  # stays None when resumed from the final step (a run killed during evaluation)
+    while step < cfg.total_steps:
+        t0 = time.perf_counter()
+        batch = buffer.sample()  # on the device
+        t1 = time.perf_counter()
+        with torch.autocast(
+            device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None
+        ):
+            loss = train_loss(batch)["loss_diffusion"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        log_now = logger is not None and ((step + 1) % cfg.log_every == 0 or step == 0)
+        if log_now:  # the paper's modality-collapse diagnostic (Eq. 1)
+            grad_norms = encoder_grad_norms(policy)
+        optimizer.step()
+        scheduler.step()
+        ema.update(policy)
+        step += 1
+        t2 = time.perf_counter()
+        if log_now:
+            logger.log_scalar("loss", loss.item(), step)
+            logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
+            logger.log_scalar("time_data_s", t1 - t0, step)
+            logger.log_scalar("time_step_s", t2 - t1, step)
+            for part, value in grad_norms.items():
+                logger.log_scalar(f"grad_norm/{part}", value, step)
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        bar.update(1)
+        if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
+            save(out / "checkpoints" / f"step_{step:08d}.pt")
+        if stop_at_step and stop_at_step <= step < cfg.total_steps:
+            bar.close()
+            if is_main:
+                print(json.dumps({"stopped_at_step": step}))
+            _shutdown(world)
+            return None
+    bar.close()
+    save(out / "checkpoint.pt")
+    summary = {
+        "steps": step,
+        "final_loss": None if loss is None else loss.item(),
+        "ranks": world,
+        "precision": "bf16" if amp_dtype is not None else "fp32",
+    }
+    if world > 1:  # the ranks must hold identical weights after every synchronized step
+        checksum = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum()
+        summary["param_checksums"] = gather(checksum.item())
+        summary["ranks_in_sync"] = len(set(summary["param_checksums"])) == 1
+    if is_main:
+        (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    _shutdown(world)
+    if not is_main or cfg.skip_eval:
+        return summary
+
+    # ------------------------------------------------------------------ evaluation
+    # The library's suite: the EMA weights (on the training device), masked rows, and
+    # the baselines on the same episodes (the seed rule of dipole_trl.evaluation.suite).
+    masked = ["none"]
+    if cfg.eval_masked and policy_cfg.uses_rgb and policy_cfg.uses_points:
+        masked += ["rgb", "point_cloud"]
+    splits = cfg.eval_splits
+    variants = (cfg.variant,)
+    cells = make_cells(
+        cfg.task, cfg.level, splits=splits, masked=masked, variants=variants, trials=cfg.eval_trials
+    )
+    baselines = (["untrained"] if cfg.eval_untrained else []) + (
+        ["blind"] if cfg.eval_blind else []
+    )
+    untrained = build_policy(policy_cfg, seed=cfg.seed).to(device) if cfg.eval_untrained else None
+    if untrained is not None:
+        untrained.set_normalization(stats)  # same action range: only the learning is missing
+    suite = dict(seed=cfg.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
+    rows = run_suite(
+        ema.module.eval(),
+        cells,
+        baselines=baselines,
+        untrained=untrained,
+        demonstrations=buffer,
+        video_dir=out / "videos",
+        num_videos=cfg.num_videos,
+        **suite,
+    )
+    if cfg.eval_raw:
+        raw = run_suite(
+            policy.eval(),
+            make_cells(
+                cfg.task, cfg.level, splits=splits, variants=variants, trials=cfg.eval_trials
+            ),
+            progress=False,
+            **suite,
+        )
+        rows += [{**r, "policy": "trained_raw"} for r in raw]
+    report = write_results(
+        out / "results.json",
+        rows,
+        model=policy_cfg.model,
+        task=cfg.task,
+        level=cfg.level,
+        seed=cfg.seed,
+        preset=cfg.preset,
+        pretrained=pretrained_from(policy),
+        commit=commit,
+        config=run_config,
+        train=summary,
+    )
+    table = results_table(rows)
+    (out / "results.md").write_text(f"# {policy_cfg.model} on {cfg.task} {cfg.level}\n\n{table}\n")
+    plot_success(rows, out / "success.png")
+    print(table)
+    return json.loads(report.read_text())
+
+
+def _terminated(prog: str):
+    def handler(signum: int, frame) -> None:
+        print(
+            f"{prog}: stopped by signal {signal.Signals(signum).name}; "
+            "--resume continues from the last checkpoint",
+            file=sys.stderr,
+            flush=True,
+        )
+        sys.exit(128 + signum)
+
+    return handler
+
+
+def _shutdown(world: int) -> None:
+    if world > 1 and dist.is_initialized():
+        dist.barrier()
+        dist.destroy_process_group()
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "dipole_trl.train") -> dict | None:
+    """The command line: parses ``argv`` and runs :func:`train`.
+
+    SIGTERM (a scheduler's preemption) unwinds like Ctrl-C, so that collectors and worker
+    processes shut down; the last periodic checkpoint is where ``--resume`` starts. It
+    says so on stderr, naming ``prog``: a run ended this way is otherwise silent.
+    """
+    signal.signal(signal.SIGTERM, _terminated(prog))
+    return train(parse_config(argv))
+
+
+if __name__ == "__main__":
+    main()
