@@ -144,3 +144,92 @@ def test_build_policy_with_a_seed_repeats_its_weights_and_leaves_the_rng_alone()
     c = build_policy(_spec(), seed=8)
     pa, pb, pc = (torch.cat([p.flatten() for p in m.parameters()]) for m in (a, b, c))
     assert torch.equal(pa, pb) and not torch.equal(pa, pc)
+
+
+def _resume_round_trip(tmp_path, map_location, device="cpu"):
+    """Saves a training state, moves on, resumes it with ``map_location``; returns what
+    torch's generator setters received and the draws after the resume against the saved ones."""
+    from dipole_trl import make_lr_scheduler, make_optimizer
+    from dipole_trl.checkpoint import restore_training_state, training_state
+    from dipole_trl.data.buffer import WindowSampler
+
+    def run_objects():
+        policy = build_policy(_spec()).to(device)
+        optimizer = make_optimizer(policy)
+        scheduler = make_lr_scheduler(optimizer, num_training_steps=10, num_warmup_steps=2)
+        sampler = WindowSampler([20, 40], horizon=4, seed=3)
+        return policy, EMA(policy), optimizer, scheduler, sampler
+
+    policy, ema, optimizer, scheduler, sampler = run_objects()
+    sampler.sample(None, 5)  # mid-permutation: the sampler's cursor and perm matter
+    torch.manual_seed(5)
+    path = save_checkpoint(
+        tmp_path / "step.pt",
+        training_state(
+            config=PolicyConfig.for_model("pc_dp3", **SMALL),
+            policy=policy,
+            ema=ema,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            step=7,
+            sampler_state=sampler.state_dict(),
+            rng=get_rng_state(),
+        ),
+    )
+    expected = (torch.rand(3), sampler.sample(None, 4)[0])
+    torch.manual_seed(99)
+    policy, ema, optimizer, scheduler, sampler = run_objects()
+    seen = []
+    real_set_rng_state = torch.set_rng_state
+
+    def spying_set_rng_state(state):
+        seen.append(state)
+        return real_set_rng_state(state)
+
+    real_generator = sampler._generator
+
+    class SpyingGenerator:  # torch.Generator's C methods cannot be patched on the class
+        def set_state(self, state):
+            seen.append(state)
+            return real_generator.set_state(state)
+
+        def __getattr__(self, name):
+            return getattr(real_generator, name)
+
+    sampler._generator = SpyingGenerator()
+    try:
+        torch.set_rng_state = spying_set_rng_state
+        step = restore_training_state(
+            path,
+            config=PolicyConfig.for_model("pc_dp3", **SMALL),
+            policy=policy,
+            ema=ema,
+            optimizer=optimizer,
+            scheduler=scheduler,
+            sampler=sampler,
+            map_location=map_location,
+        )
+    finally:
+        torch.set_rng_state = real_set_rng_state
+        sampler._generator = real_generator
+    resumed = (torch.rand(3), sampler.sample(None, 4)[0])
+    return step, seen, expected, resumed, policy
+
+
+@pytest.mark.parametrize("map_location", ["cpu", "meta", torch.device("meta")])
+def test_resume_hands_torch_cpu_byte_states_whatever_the_map_location(tmp_path, map_location):
+    # today's failure on CUDA: map_location="cuda" moved the RNG byte tensors to the GPU and
+    # torch.set_rng_state / Generator.set_state refused them; "meta" reproduces it on a CPU
+    step, seen, expected, resumed, _ = _resume_round_trip(tmp_path, map_location)
+    assert step == 7 and len(seen) == 2
+    for state in seen:
+        assert state.device.type == "cpu" and state.dtype == torch.uint8
+    assert torch.equal(resumed[0], expected[0]) and torch.equal(resumed[1], expected[1])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_resume_a_cpu_checkpoint_onto_cuda(tmp_path):
+    step, seen, expected, resumed, policy = _resume_round_trip(tmp_path, "cuda", device="cuda")
+    assert step == 7 and all(s.device.type == "cpu" for s in seen)
+    assert torch.equal(resumed[0], expected[0]) and torch.equal(resumed[1], expected[1])
+    assert all(p.device.type == "cuda" for p in policy.parameters())

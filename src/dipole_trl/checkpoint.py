@@ -45,10 +45,11 @@ __all__ = [
     "latest_checkpoint",
     "load_policy",
     "restore_training_state",
+    "rng_bytes",
     "save_atomic",
-    "training_state",
     "save_checkpoint",
     "set_rng_state",
+    "training_state",
 ]
 
 CHECKPOINT_FORMAT = "dipole_trl.checkpoint"
@@ -114,14 +115,20 @@ def get_rng_state() -> dict:
     return state
 
 
+def rng_bytes(state: torch.Tensor) -> torch.Tensor:
+    """A generator state as torch's setters require it: a CPU ``ByteTensor``, wherever the
+    checkpoint was loaded to (``torch.load(map_location="cuda")`` moves it to the GPU)."""
+    return state.detach().to("cpu", torch.uint8)
+
+
 def set_rng_state(state: Mapping[str, Any]) -> None:
-    """Restores what :func:`get_rng_state` returned."""
-    torch.set_rng_state(state["torch"])
+    """Restores what :func:`get_rng_state` returned (its tensors on any device)."""
+    torch.set_rng_state(rng_bytes(state["torch"]))
     name, keys, *rest = state["numpy"]
-    np.random.set_state((name, keys.numpy().astype(np.uint32), *rest))
+    np.random.set_state((name, keys.cpu().numpy().astype(np.uint32), *rest))
     random.setstate(_list_to_tuple(state["python"]))
     if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        torch.cuda.set_rng_state_all([rng_bytes(s) for s in state["cuda"]])
 
 
 def _tuple_to_list(x):
@@ -274,8 +281,12 @@ def restore_training_state(
 
     The checkpoint must hold the same policy config (a mismatch is refused naming the
     field); the RNG states (this ``rank``'s) and the sampler continue where they were.
+    The states are read on the CPU whatever ``map_location`` says (kept for callers; the
+    generators' states must be CPU byte tensors), then copied into the policy, EMA and
+    optimizer on the devices they already live on: resuming works from any device to any.
     """
-    state = load_checkpoint(path, map_location=map_location)
+    del map_location  # the objects' own devices decide where the tensors go
+    state = load_checkpoint(path, map_location="cpu")
     stored, here = state.get("policy", {}), config.to_dict()
     if stored != here:
         diff = [k for k in here if stored.get(k) != here[k]] + [k for k in stored if k not in here]

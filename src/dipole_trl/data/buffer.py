@@ -195,8 +195,10 @@ class WindowSampler(Sampler):
         }
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
-        self._generator.set_state(state_dict["generator"])
-        self._perm, self._cursor = state_dict["perm"], int(state_dict["cursor"])
+        # a CPU byte tensor and CPU indices, wherever the state was loaded to
+        self._generator.set_state(state_dict["generator"].detach().to("cpu", torch.uint8))
+        self._perm = state_dict["perm"].detach().to("cpu", torch.long)
+        self._cursor = int(state_dict["cursor"])
 
     def dumps(self, path) -> None:
         path = Path(path)
