@@ -163,3 +163,54 @@ def test_optimized_step_is_the_plain_step_within_rounding(bf16):
     assert moved[0].abs().max() > 1e-3  # it trained
     # fp32: float rounding only; bf16: two runs whose gradients differ by bf16 rounding
     assert torch.nn.functional.cosine_similarity(*moved, dim=0) > (0.95 if bf16 else 0.999)
+
+
+def test_grad_accumulation_gives_the_update_of_the_whole_batch(monkeypatch):
+    from _policy_utils import make_obs
+
+    from dipole_trl import DiffusionLoss, keys
+    from dipole_trl.training import accumulate_backward
+
+    batch = make_obs((8,), n_obs_steps=3, generator=torch.Generator().manual_seed(0))
+    pad = torch.zeros(8, 8, dtype=torch.bool)
+    pad[0, 5:] = pad[1, 2:] = pad[6, 7:] = True  # micro-batches with unequal valid counts
+    batch[keys.ACTION_PAD_KEY] = pad
+    # the loss's draws (noise and diffusion steps) fixed per sample, whatever the split
+    g = torch.Generator().manual_seed(1)
+    noise, steps = torch.randn(8, 8, 9, generator=g), torch.randint(0, 100, (8,), generator=g)
+
+    def updated(micro_batches):
+        torch.manual_seed(0)
+        policy = make_small_policy("dipole").eval()  # eval: no modality dropout draw
+        # SGD: AdamW's first step is lr * sign(g), which turns the rounding of a gradient
+        # entry near 0 into a full-size difference; the equivalence is of the gradient
+        optimizer = torch.optim.SGD(policy.parameters(), lr=0.1)
+        loss_module, drawn = DiffusionLoss(policy), [0]
+        monkeypatch.setattr(
+            torch, "randn_like", lambda t, **kw: noise[drawn[0] : drawn[0] + t.shape[0]]
+        )
+        monkeypatch.setattr(
+            policy.scheduler, "sample_timesteps", lambda n, device=None: steps[drawn[0] : drawn[0] + n]
+        )
+
+        def loss_fn(chunk):
+            loss = loss_module(chunk)["loss_diffusion"]
+            drawn[0] += chunk.shape[0]
+            return loss
+
+        loss = accumulate_backward(loss_fn, batch, micro_batches)
+        grads = [p.grad.clone() for p in policy.parameters() if p.grad is not None]
+        optimizer.step()
+        return loss, grads, [p.detach().clone() for p in policy.parameters()]
+
+    loss_1, grads_1, params_1 = updated(1)
+    for n in (2, 4):
+        loss_n, grads_n, params_n = updated(n)
+        assert torch.allclose(loss_n, loss_1, rtol=1e-5, atol=1e-7)
+        assert len(grads_n) == len(grads_1)
+        for a, b in zip(grads_n, grads_1):
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-7)
+        for a, b in zip(params_n, params_1):
+            assert torch.allclose(a, b, rtol=1e-5, atol=1e-8)
+    with pytest.raises(ValueError, match="micro_batches: got 3 for a batch of 8"):
+        accumulate_backward(lambda b: b[keys.ACTION_KEY].sum(), batch, 3)

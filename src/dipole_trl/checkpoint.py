@@ -44,6 +44,7 @@ __all__ = [
     "load_checkpoint",
     "latest_checkpoint",
     "load_policy",
+    "prune_checkpoints",
     "restore_training_state",
     "rng_bytes",
     "save_atomic",
@@ -231,6 +232,22 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
     """The newest periodic checkpoint ``run_dir/checkpoints/step_*.pt`` (``None``: none yet)."""
     periodic = sorted((Path(run_dir) / "checkpoints").glob("step_*.pt"))
     return periodic[-1] if periodic else None
+
+
+def prune_checkpoints(run_dir: str | os.PathLike, keep: int) -> list[Path]:
+    """Removes all but the newest ``keep`` periodic checkpoints ``run_dir/checkpoints/step_*.pt``.
+
+    Call it after the newest one is written: each file goes in one ``unlink`` (atomic),
+    oldest first, so an interrupted prune leaves more than ``keep`` whole checkpoints,
+    never fewer, and :func:`latest_checkpoint` still finds the newest. The final
+    ``checkpoint.pt`` is not periodic and never removed. ``keep <= 0`` keeps every one.
+    Returns the paths removed.
+    """
+    periodic = sorted((Path(run_dir) / "checkpoints").glob("step_*.pt"))
+    doomed = periodic[:-keep] if keep > 0 else []
+    for path in doomed:
+        path.unlink(missing_ok=True)
+    return doomed
 
 
 def training_state(

@@ -9,16 +9,22 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
 from torch import nn
+
+from dipole_trl.keys import ACTION_PAD_KEY
 
 __all__ = [
     "EMA",
     "PRECISIONS",
+    "accumulate_backward",
     "autocast_dtype",
     "ema_decay",
     "encoder_grad_norms",
@@ -193,6 +199,72 @@ def encoder_grad_norms(policy: nn.Module) -> dict[str, float]:
 
 
 PRECISIONS = ("fp32", "bf16", "auto")
+
+
+def accumulate_backward(
+    loss_fn: Callable[[TensorDictBase], torch.Tensor],
+    batch: TensorDictBase,
+    micro_batches: int = 1,
+    *,
+    pad_key=ACTION_PAD_KEY,
+    no_sync: Callable[[], contextlib.AbstractContextManager] | None = None,
+) -> torch.Tensor:
+    """Backward of ``batch``'s mean loss through ``micro_batches`` equal micro-batches.
+
+    Gradient accumulation: each micro-batch of ``B / N`` samples runs forward and backward
+    alone (activations of ``B / N`` samples at a time), its mean loss weighted by its share
+    of the batch's valid action entries (``~batch[pad_key]``; of its samples when the key
+    is absent), so that the accumulated gradient is the gradient of the whole batch's
+    masked mean: one update of ``B``, to float rounding. What is drawn per batch rather
+    than per sample (a ``dropout_granularity="batch"`` mask) is drawn per micro-batch.
+
+    Args:
+        loss_fn: ``batch -> scalar loss`` (a mean over the batch's valid entries).
+        batch: ``[B, ...]``, ``B`` divisible by ``micro_batches``.
+        micro_batches: ``N``; 1 is a plain ``loss_fn(batch).backward()``.
+
+    Keyword Args:
+        pad_key: the padding mask weighting the micro-batches.
+        no_sync: a context manager factory (``DistributedDataParallel.no_sync``) entered
+            for every micro-batch but the last, so that DDP all-reduces once per update.
+
+    Returns:
+        the batch's loss (detached), as ``loss_fn(batch)`` would give it.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> w = torch.ones(2, requires_grad=True)
+        >>> batch = TensorDict({"x": torch.arange(8.0).reshape(4, 2)}, [4])
+        >>> loss = accumulate_backward(lambda b: (b["x"] * w).sum(-1).mean(), batch, 2)
+        >>> loss.item(), w.grad.tolist()
+        (7.0, [3.0, 4.0])
+    """
+    size = batch.shape[0]
+    if micro_batches < 1 or size % micro_batches:
+        raise ValueError(
+            f"micro_batches: got {micro_batches} for a batch of {size}, expected a divisor "
+            "of the batch size (--grad-accum divides the per-rank batch)"
+        )
+    if micro_batches == 1:
+        loss = loss_fn(batch)
+        loss.backward()
+        return loss.detach()
+    chunks = batch.split(size // micro_batches)
+    pad = batch.get(pad_key, None)
+    if pad is not None:
+        valid = [(~chunk.get(pad_key)).sum() for chunk in chunks]  # tensors: no host sync
+        total = (~pad).sum()
+        weights = [v / total for v in valid]
+    else:
+        weights = [1.0 / micro_batches] * micro_batches
+    loss = 0.0
+    for i, (chunk, weight) in enumerate(zip(chunks, weights)):
+        last = i == micro_batches - 1
+        with no_sync() if (no_sync is not None and not last) else contextlib.nullcontext():
+            part = loss_fn(chunk) * weight
+            part.backward()
+        loss = loss + part.detach()
+    return loss
 
 
 def autocast_dtype(precision: str, device: torch.device | str) -> torch.dtype | None:
