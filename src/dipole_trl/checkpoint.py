@@ -44,11 +44,13 @@ __all__ = [
     "load_checkpoint",
     "latest_checkpoint",
     "load_policy",
+    "prune_checkpoints",
     "restore_training_state",
+    "rng_bytes",
     "save_atomic",
-    "training_state",
     "save_checkpoint",
     "set_rng_state",
+    "training_state",
 ]
 
 CHECKPOINT_FORMAT = "dipole_trl.checkpoint"
@@ -114,14 +116,20 @@ def get_rng_state() -> dict:
     return state
 
 
+def rng_bytes(state: torch.Tensor) -> torch.Tensor:
+    """A generator state as torch's setters require it: a CPU ``ByteTensor``, wherever the
+    checkpoint was loaded to (``torch.load(map_location="cuda")`` moves it to the GPU)."""
+    return state.detach().to("cpu", torch.uint8)
+
+
 def set_rng_state(state: Mapping[str, Any]) -> None:
-    """Restores what :func:`get_rng_state` returned."""
-    torch.set_rng_state(state["torch"])
+    """Restores what :func:`get_rng_state` returned (its tensors on any device)."""
+    torch.set_rng_state(rng_bytes(state["torch"]))
     name, keys, *rest = state["numpy"]
-    np.random.set_state((name, keys.numpy().astype(np.uint32), *rest))
+    np.random.set_state((name, keys.cpu().numpy().astype(np.uint32), *rest))
     random.setstate(_list_to_tuple(state["python"]))
     if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        torch.cuda.set_rng_state_all([rng_bytes(s) for s in state["cuda"]])
 
 
 def _tuple_to_list(x):
@@ -226,6 +234,22 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
     return periodic[-1] if periodic else None
 
 
+def prune_checkpoints(run_dir: str | os.PathLike, keep: int) -> list[Path]:
+    """Removes all but the newest ``keep`` periodic checkpoints ``run_dir/checkpoints/step_*.pt``.
+
+    Call it after the newest one is written: each file goes in one ``unlink`` (atomic),
+    oldest first, so an interrupted prune leaves more than ``keep`` whole checkpoints,
+    never fewer, and :func:`latest_checkpoint` still finds the newest. The final
+    ``checkpoint.pt`` is not periodic and never removed. ``keep <= 0`` keeps every one.
+    Returns the paths removed.
+    """
+    periodic = sorted((Path(run_dir) / "checkpoints").glob("step_*.pt"))
+    doomed = periodic[:-keep] if keep > 0 else []
+    for path in doomed:
+        path.unlink(missing_ok=True)
+    return doomed
+
+
 def training_state(
     *,
     config: PolicyConfig,
@@ -274,8 +298,12 @@ def restore_training_state(
 
     The checkpoint must hold the same policy config (a mismatch is refused naming the
     field); the RNG states (this ``rank``'s) and the sampler continue where they were.
+    The states are read on the CPU whatever ``map_location`` says (kept for callers; the
+    generators' states must be CPU byte tensors), then copied into the policy, EMA and
+    optimizer on the devices they already live on: resuming works from any device to any.
     """
-    state = load_checkpoint(path, map_location=map_location)
+    del map_location  # the objects' own devices decide where the tensors go
+    state = load_checkpoint(path, map_location="cpu")
     stored, here = state.get("policy", {}), config.to_dict()
     if stored != here:
         diff = [k for k in here if stored.get(k) != here[k]] + [k for k in stored if k not in here]
