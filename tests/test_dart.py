@@ -130,15 +130,17 @@ def test_dart_demonstrations_are_their_own_dataset(tmp_path):
     layout = dict(image_size=96, num_points=512, seed=42)
     clean = dataset_dir(tmp_path, "pick_soup", "L0", **layout)
     dart = dataset_dir(tmp_path, "pick_soup", "L0", dart_noise=0.005, **layout)
-    assert clean.name == "pick_soup-L0-96px-512pts-seed42-v3"
-    assert dart.name == "pick_soup-L0-96px-512pts-seed42-v3-dart5mm"
+    assert clean.name == "pick_soup-L0-96px-512pts-seed42-v4"
+    assert dart.name == "pick_soup-L0-96px-512pts-seed42-v4-dart5mm"
     generate("close_box", "L0", 1, tmp_path / "d", **SMALL)
     with pytest.raises(ValueError, match="'dart_noise': stored 0.0, given 0.005"):
         generate("close_box", "L0", 2, tmp_path / "d", dart_noise=0.005, **SMALL)
     with pytest.raises(ValueError, match="dart_noise: got -1"):
         generate("close_box", "L0", 2, tmp_path / "e", dart_noise=-1.0, **SMALL)
+    shuffled = dataset_dir(tmp_path, "pick_soup", "L0", variant="shuffled", **layout)
+    assert shuffled.name == "pick_soup-L0-shuffled-96px-512pts-seed42-v4"
     first = dataset_dir(tmp_path, "pick_soup", "L0", dart_noise=0.01, dart_steps=16, **layout)
-    assert first.name == "pick_soup-L0-96px-512pts-seed42-v3-dart10mm-first16"
+    assert first.name == "pick_soup-L0-96px-512pts-seed42-v4-dart10mm-first16"
     with pytest.raises(ValueError, match="dart_steps: got 16 with dart_noise 0"):
         generate("close_box", "L0", 2, tmp_path / "f", dart_steps=16, **SMALL)
     with pytest.raises(ValueError, match="dart_steps: got -2"):

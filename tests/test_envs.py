@@ -385,7 +385,7 @@ def test_pick_tasks_jitter_the_home_and_keep_each_seeds_layout():
     assert np.all(np.abs(homes - centre) <= jitter + 1e-9)
     # the draws fill the box: each axis spans most of its width, and differ per seed
     assert np.all(homes.max(0) - homes.min(0) > 1.5 * jitter)
-    assert sim.BENCHMARK_VERSION == 3 and benchmark_version_of("pick_soup") == 3
+    assert sim.BENCHMARK_VERSION == 4 and benchmark_version_of("pick_soup") == 4
     sim.HOME_JITTER = (0.0, 0.0, 0.0)  # the fixed home of version 2: the same layouts
     for seed in range(5):
         sim.reset(seed)

@@ -141,7 +141,7 @@ def test_command_rejects_an_unknown_task(tmp_path):
 # ---------------------------------------------------------------------- gymnasium
 def test_every_task_level_split_has_a_gym_id():
     assert len(GYM_IDS) == len(TASKS) * len(LEVELS) * len(SPLITS)
-    assert gym_id("pick_soup", "L1", "ood") == "dipole_trl/PickSoup-L1-OOD-v3"
+    assert gym_id("pick_soup", "L1", "ood") == "dipole_trl/PickSoup-L1-OOD-v4"
     assert all(i in gym.registry for i in GYM_IDS)
     assert dipole_trl.envs.register_envs() == GYM_IDS  # idempotent
 
