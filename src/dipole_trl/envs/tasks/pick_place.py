@@ -26,6 +26,7 @@ from dipole_trl.envs.tabletop import TabletopSim
 __all__ = [
     "OBJECT_SLOTS",
     "RECEPTACLE_SLOT",
+    "object_slots",
     "SHAPES",
     "COLOURS",
     "PickPlaceEnv",
@@ -101,13 +102,16 @@ COLOURS = {
 # draws the target and the basket from the 4 cm band just outside their slots (the front
 # row's towards the camera, the back's away from it); the distractors stay in their slots.
 SLOT_HALF, SLOT_YAW = 0.05, math.radians(15.0)
-OBJECT_SLOTS: tuple[Slot, ...] = (
-    Slot((-0.16, -0.10), SLOT_HALF, SLOT_YAW, side="-y"),
-    Slot((0.0, -0.14), SLOT_HALF, SLOT_YAW, side="-y"),
-    Slot((0.16, -0.10), SLOT_HALF, SLOT_YAW, side="-y"),
-    Slot((-0.25, 0.10), SLOT_HALF, SLOT_YAW, side="+y"),
-    Slot((0.25, 0.10), SLOT_HALF, SLOT_YAW, side="+y"),
-)
+
+
+def object_slots(half: float = SLOT_HALF, yaw: float = SLOT_YAW) -> tuple[Slot, ...]:
+    """The five object slots of version 4, each ``+- half`` metres and ``+- yaw`` radians."""
+    centres = ((-0.16, -0.10), (0.0, -0.14), (0.16, -0.10), (-0.25, 0.10), (0.25, 0.10))
+    sides = ("-y", "-y", "-y", "+y", "+y")
+    return tuple(Slot(c, half, yaw, side=s) for c, s in zip(centres, sides, strict=True))
+
+
+OBJECT_SLOTS: tuple[Slot, ...] = object_slots()
 RECEPTACLE_SLOT = Slot((0.0, 0.12), 0.01, 0.0, side="+y")
 
 
