@@ -32,8 +32,9 @@ def _layouts(task: str, split: str, variant: str | None = None, seed: int = 7):
 @pytest.mark.parametrize("task", sorted(PICK_TASKS))
 @pytest.mark.parametrize("split", ["iid", "ood"])
 def test_every_object_stays_in_its_slot_and_ood_moves_only_target_and_basket(task, split):
+    slots = PICK_TASKS[task].OBJECT_SLOTS
     for objects, receptacle, names in _layouts(task, split):
-        for (name, _, _), slot in zip(names, OBJECT_SLOTS, strict=True):
+        for (name, _, _), slot in zip(names, slots, strict=True):
             expected = split if name == "target" else "iid"  # distractors stay in their slots
             assert slot.split_of(objects[name][0], tol=1e-3) == expected, (name, objects[name])
         assert RECEPTACLE_SLOT.split_of(receptacle, tol=1e-3) == split

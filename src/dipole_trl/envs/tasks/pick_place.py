@@ -349,6 +349,9 @@ class PickTomatoEnv(PickPlaceEnv):
 
     TASK = "pick_tomato"
     TARGET = ("ball", "red")
+    # A ball is grasped at any yaw and low on its side: with 5 cm slots blind replay picked
+    # it 42 % of the time (IID, 50 episodes); 6.5 cm slots give 24 %, 8 cm 10 %.
+    OBJECT_SLOTS = object_slots(0.065)
     SAME_SHAPE_COLOURS = ("green", "yellow")
     SAME_COLOUR_SHAPES = ("can", "bar")
 
