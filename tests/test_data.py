@@ -485,3 +485,153 @@ def test_samples_and_stats_feed_the_policy_and_loss(tmp_path):
     out = loss_cls(policy)(rb.sample())
     assert torch.isfinite(out["loss_diffusion"])
     out["loss_diffusion"].backward()
+
+
+# ------------------------------------------------------------------ damaged datasets
+def test_every_non_finite_float_key_is_refused_when_written_depth_may_be_nan(tmp_path):
+    w = DemonstrationWriter(tmp_path / "ds")
+    for key in (POINT_CLOUD_KEY, EXTRINSICS_KEY, PROPRIO_KEY):
+        bad = _make_episode(0, 6)
+        bad[key][3] = float("inf") if key == EXTRINSICS_KEY else float("nan")
+        with pytest.raises(ValueError, match=rf"episode 0: key {key!r}".replace("(", r"\(").replace(")", r"\)") + " is not finite at step 3 of 6"):
+            w.add_episode(bad)
+    holes = _make_episode(0, 6)
+    holes[DEPTH_KEY][:, 0, 0] = float("nan")  # a camera without a reading there
+    assert w.add_episode(holes) == 0
+    w.close()
+
+
+def test_non_finite_data_is_refused_when_opened_naming_key_and_episode(tmp_path):
+    """A dataset written without the check (an older writer): refused at open, not trained on."""
+    import numpy as np
+
+    root = _write(tmp_path / "ds")
+    meta = read_metadata(root)
+    rows = np.memmap(root / "storage" / "action.memmap", np.float32, "r+", shape=(200, 2))
+    rows[13, 1] = np.nan  # episode 1 (steps 7..18)
+    rows.flush()
+    # the record stays finite: only reading the data finds it (a subset of episodes)
+    with pytest.raises(ValueError, match=r"key 'action' is not finite .* step 13 \(episode 1\)"):
+        DemonstrationBuffer(root, horizon=2, episodes=[1, 2]).normalizer_stats()
+    # the writer's statistics see every value: NaN there refuses the whole dataset at open
+    meta["normalizer"]["action"]["min"][1] = float("nan")
+    (root / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"metadata.json: normalizer.action.min\[1\] is nan"):
+        load_demonstrations(root, horizon=2)
+
+
+@pytest.mark.parametrize("name", ["action.memmap", "observation/rgb.memmap"])
+def test_truncated_memmap_is_refused_naming_sizes_and_never_grown(tmp_path, name):
+    root = _write(tmp_path / "ds")
+    path = root / "storage" / name
+    expected = path.stat().st_size
+    os.truncate(path, 100)
+    message = rf"{name}: {expected} bytes expected .*found 100"
+    with pytest.raises(ValueError, match=message):
+        load_demonstrations(root, horizon=2)
+    with pytest.raises(ValueError, match=message):  # nor does a resumed writer grow it
+        DemonstrationWriter(root)
+    assert path.stat().st_size == 100  # the reader never wrote to the dataset
+    path.unlink()
+    with pytest.raises(ValueError, match=rf"{name}: missing"):
+        load_demonstrations(root, horizon=2)
+
+
+def test_episode_ends_past_the_stored_steps_are_refused(tmp_path):
+    root = _write(tmp_path / "ds")
+    meta = read_metadata(root)
+    meta["episode_ends"][-1] += 50
+    meta["episode_lengths"][-1] += 50
+    (root / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="metadata.json: episode_ends end at step 74, num_steps is 24"):
+        load_demonstrations(root, horizon=2)
+    meta["num_steps"] = 500
+    (root / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="num_steps 500, expected 0 <= num_steps <= capacity 200"):
+        load_demonstrations(root, horizon=2)
+    (root / "metadata.json").write_text("{")
+    with pytest.raises(ValueError, match="metadata.json: not valid JSON"):
+        load_demonstrations(root, horizon=2)
+
+
+def test_reader_maps_the_files_read_only(tmp_path):
+    root = _write(tmp_path / "ds")
+    before = (root / "storage" / "action.memmap").read_bytes()
+    rb = load_demonstrations(root, horizon=2)
+    rb.storage._storage.get(ACTION_KEY)[0] = -1.0  # copy-on-write: the file keeps its bytes
+    assert (root / "storage" / "action.memmap").read_bytes() == before
+
+
+_RANDOM_KILLS = textwrap.dedent(
+    """
+    import json, os, random, shutil, signal, sys, time
+    sys.path.insert(0, sys.argv[2])
+    from test_data import _make_episode
+    from dipole_trl.data import DemonstrationWriter, load_demonstrations
+    base, trials = sys.argv[1], int(sys.argv[3])
+    rng = random.Random(0)
+    report = []
+    for trial in range(trials):
+        root = os.path.join(base, f"ds{trial}")
+        pid = os.fork()
+        if pid == 0:  # the writer: episodes until killed
+            try:
+                with DemonstrationWriter(root, capacity=4000) as w:
+                    for i in range(200):
+                        w.add_episode(_make_episode(i % 7, 6 + i % 5))
+            finally:
+                os._exit(0)
+        time.sleep(rng.uniform(0.0, 0.4))
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        try:  # the committed episodes read back, and a restarted writer continues
+            with DemonstrationWriter(root, capacity=4000) as w:
+                committed = w.num_episodes
+                w.add_episode(_make_episode(committed % 7, 6 + committed % 5))
+            rb = load_demonstrations(root, horizon=2)
+            ok = rb.num_episodes == committed + 1 and all(
+                bool((rb.episode(i)["action"] == _make_episode(i % 7, 6 + i % 5)["action"]).all())
+                for i in range(rb.num_episodes)
+            )
+            report.append({"committed": committed, "ok": ok})
+        except Exception as err:
+            report.append({"error": repr(err)})
+        shutil.rmtree(root, ignore_errors=True)
+    print(json.dumps(report))
+    """
+)
+
+
+def test_writer_killed_at_random_points_never_loses_committed_episodes(tmp_path):
+    """SIGKILL at random moments of a stream of commits, every file of a commit included."""
+    trials = 40
+    proc = subprocess.run(
+        [sys.executable, "-c", _RANDOM_KILLS, str(tmp_path), str(REPO / "tests"), str(trials)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    errors = [r for r in report if "error" in r or not r["ok"]]
+    assert not errors, errors
+    # the kills landed before, during and well after the first commits
+    committed = [r["committed"] for r in report]
+    assert min(committed) == 0 and max(committed) >= 5 and len(set(committed)) >= 5, committed
+
+
+def test_a_restarted_writer_removes_the_temporaries_of_a_killed_one(tmp_path):
+    root = _write(tmp_path / "ds")
+    (root / ".metadata.json.k1ll3d.tmp").write_text("{")
+    (root / "storage" / ".storage_metadata.json.k1ll3d.tmp").write_text("{")
+    DemonstrationWriter(root).close()
+    assert not list(root.rglob("*.tmp"))
+
+
+def test_storage_docstring_example_runs():
+    import doctest
+
+    import dipole_trl.data.storage
+
+    failed, attempted = doctest.testmod(dipole_trl.data.storage)
+    assert attempted > 0 and failed == 0

@@ -38,6 +38,7 @@ from dipole_trl.data.metadata import (
     name_key,
     read_metadata,
 )
+from dipole_trl.data.storage import DatasetError, check_storage, map_storage
 from dipole_trl.keys import ACTION_KEY, ACTION_PAD_KEY, OBS_KEY
 
 __all__ = [
@@ -278,8 +279,16 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
             (:func:`~dipole_trl.data.metadata.check_benchmark_version`); ``False`` reads
             it anyway (to inspect old data).
 
+    The dataset is checked before it is mapped
+    (:func:`~dipole_trl.data.storage.check_storage`) and mapped read-only: nothing this
+    buffer does writes to it.
+
     Raises:
         ValueError: the dataset holds no episode, or is of another benchmark version.
+        DatasetError (a ``ValueError``): a memmap file is missing or not of the size
+            ``metadata.json`` implies, the episode ends disagree with the stored steps, or
+            the normalizer statistics are not finite (a NaN or inf in the data); the
+            message names the file or field, what was expected and what was found.
         KeyError: an ``obs_keys`` / ``chunk_keys`` entry is not stored (names it and the
             stored keys).
 
@@ -340,9 +349,12 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
             obs_keys=obs_keys,
             chunk_keys=chunk_keys,
         )
-        storage.loads(path)  # zero-copy: maps the files in place
-        # metadata.json is the commit record (see DemonstrationWriter): steps past
-        # num_steps are an interrupted write.
+        # Checked, then mapped copy-on-write from metadata.json (the commit record, see
+        # DemonstrationWriter): zero-copy, and nothing read here can grow or change a
+        # file; steps past num_steps are an interrupted write.
+        check_storage(root, meta)
+        storage._storage = map_storage(root, meta, writable=False)
+        storage.initialized = True
         storage._len = int(meta["num_steps"])
         sampler = WindowSampler(
             meta["episode_ends"],
@@ -529,6 +541,14 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
         for name in self.metadata["normalizer"]:
             key = name_key(name)
             value = self.storage._storage.get(key)[rows].float()
+            bad = ~torch.isfinite(value).reshape(value.shape[0], -1).all(-1)
+            if bad.any():
+                row = int(rows[bad.nonzero()[0]])
+                episode = int(np.searchsorted(np.asarray(ends), row, side="right"))
+                raise DatasetError(
+                    f"{self.root}: key {name!r} is not finite (NaN or inf) at step {row} "
+                    f"(episode {episode}); expected finite values for the normalizer"
+                )
             value = value.reshape(-1, value.shape[-1]) if value.ndim > 1 else value.reshape(-1, 1)
             out[key] = {"min": value.amin(0), "max": value.amax(0)}
         return out

@@ -57,6 +57,15 @@ FORMAT = "dipole_trl.demonstrations"
 METADATA_FILE = "metadata.json"
 STORAGE_DIR = "storage"
 LOCK_FILE = ".writer.lock"
+_REQUIRED = (
+    "capacity",
+    "keys",
+    "num_episodes",
+    "num_steps",
+    "episode_lengths",
+    "episode_ends",
+    "normalizer",
+)
 
 
 def key_name(key: NestedKey) -> str:
@@ -103,13 +112,24 @@ def read_metadata(root: str | os.PathLike) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: ``root`` holds no dataset.
-        ValueError: the file is not a dipole_trl dataset, or of a newer schema.
+        ValueError: the file is not valid JSON, not a dipole_trl dataset, lacks a field,
+            or is of a newer schema (names the file).
     """
     path = Path(root) / METADATA_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no demonstration dataset here (metadata.json missing)")
-    with open(path) as f:
-        meta = json.load(f)
+    try:
+        meta = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(
+            f"{path}: not valid JSON ({err}); the dataset's commit record is damaged"
+        ) from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise ValueError(f"{path}: format {found!r}, expected {FORMAT!r}")
+    missing = [k for k in _REQUIRED if k not in meta]
+    if missing:
+        raise ValueError(f"{path}: fields {missing} missing, expected every one of {list(_REQUIRED)}")
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:

@@ -4,8 +4,12 @@ Protocol of :meth:`DemonstrationWriter.add_episode` (``metadata.py`` draws the l
 
 1. the episode is checked against the dataset's key schema (set by the first episode);
 2. its steps are written to the memmap files at rows ``num_steps .. num_steps + L``;
-3. TorchRL's ``storage_metadata.json`` is refreshed (``LazyMemmapStorage.dumps``);
+3. TorchRL's ``storage_metadata.json`` gets the new length, replaced atomically (tensordict's
+   ``meta.json`` files are written once, with the first episode, and never rewritten);
 4. ``metadata.json`` gains the episode and is replaced atomically: the commit point.
+
+Every file of a commit is thus written atomically; the memmap rows are written in place,
+past the committed steps.
 
 A process killed before step 4 leaves ``metadata.json`` as it was: the partial rows are
 invisible and the next writer overwrites them, so a restarted generator that skips
@@ -32,6 +36,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyMemmapStorage
 
 import dipole_trl
+from dipole_trl.atomic import remove_stale_temporaries
 from dipole_trl.data.metadata import (
     FORMAT,
     LOCK_FILE,
@@ -42,8 +47,10 @@ from dipole_trl.data.metadata import (
     read_metadata,
     write_json_atomic,
 )
+from dipole_trl.data.storage import check_storage, map_storage, write_storage_length
 from dipole_trl.keys import (
     ACTION_KEY,
+    DEPTH_KEY,
     EXTRINSICS_KEY,
     INTRINSICS_KEY,
     POINT_CLOUD_KEY,
@@ -67,11 +74,17 @@ def _now() -> str:
 
 
 def open_storage(root: Path, meta: Mapping[str, Any]) -> LazyMemmapStorage:
-    """Maps the memmap files of a dataset (no copy) with the committed length."""
+    """Maps the memmap files of a dataset in place (shared, no copy) with the committed length.
+
+    The files are checked against ``metadata.json`` first (:func:`~dipole_trl.data.storage.check_storage`)
+    and mapped from it, not from TorchRL's files: a short file is refused, never grown.
+    """
     path = root / meta.get("storage", STORAGE_DIR)
     storage = LazyMemmapStorage(int(meta["capacity"]), scratch_dir=path, existsok=True)
     if meta["num_steps"] > 0:
-        storage.loads(path)  # zero-copy: scratch_dir == path maps the files in place
+        check_storage(root, meta)
+        storage._storage = map_storage(root, meta, writable=True)
+        storage.initialized = True
         # metadata.json, not TorchRL's storage_metadata.json, is the commit record: a
         # write interrupted after step 3 may have left a larger length there.
         storage._len = int(meta["num_steps"])
@@ -130,6 +143,9 @@ class DemonstrationWriter:
             raise RuntimeError(
                 f"{self.root}: another DemonstrationWriter is appending to it"
             ) from None
+        # under the lock, the directory is ours: temporaries of a killed writer go
+        remove_stale_temporaries(self.root)
+        remove_stale_temporaries(self.root / STORAGE_DIR)
         self._stats_keys = [k for k in stats_keys]
         if (self.root / METADATA_FILE).is_file():
             self._meta = read_metadata(self.root)
@@ -236,13 +252,17 @@ class DemonstrationWriter:
             raise ValueError(
                 f"{where}: key {RGB_KEY!r}: got {v.dtype} {list(v.shape)}, expected uint8 [{length}, 3, H, W]"
             )
-        for key in (ACTION_KEY, PROPRIO_KEY):
-            if key in leaves:
-                bad = ~torch.isfinite(leaves[key].float()).reshape(length, -1).all(-1)
-                if bad.any():
-                    raise ValueError(
-                        f"{where}: key {key!r} is not finite at step {int(bad.nonzero()[0])} (NaN or inf)"
-                    )
+        for key, value in leaves.items():
+            # depth may be NaN where a camera has no reading (the point cloud drops it)
+            if key == DEPTH_KEY or not (value.is_floating_point() or value.is_complex()):
+                continue
+            bad = ~torch.isfinite(value).reshape(length, -1).all(-1)
+            if bad.any():
+                step = int(bad.nonzero()[0])
+                raise ValueError(
+                    f"{where}: key {key!r} is not finite at step {step} of {length} "
+                    f"({int(bad.sum())} steps hold NaN or inf); expected finite values"
+                )
         schema = self._meta["keys"]
         if schema:
             names = {key_name(k) for k in leaves}
@@ -283,7 +303,8 @@ class DemonstrationWriter:
 
         Raises:
             KeyError / ValueError / TypeError: the episode does not fit the schema, or its
-                action / proprio is not finite; the message names the key and episode.
+                floating-point entries hold NaN or inf (depth excepted: NaN there is a
+                missing reading); the message names the key, episode and step.
             RuntimeError: the dataset's capacity would be exceeded.
         """
         if self._closed:
@@ -300,7 +321,9 @@ class DemonstrationWriter:
             )
         data = TensorDict(leaves, [length]).to("cpu")
         self._write_rows(start, data)
-        self._storage.dumps(self.root / self._meta["storage"])
+        # TorchRL's length record, atomically (its own dumps rewrites tensordict's
+        # meta.json in place: a kill there left the storage unreadable)
+        write_storage_length(self.root / self._meta["storage"], start + length)
         self._commit(index, length, leaves, dict(info or {}))
         return index
 
