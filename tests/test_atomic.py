@@ -45,3 +45,31 @@ def test_checkpoint_save_goes_through_it(tmp_path):
 def test_docstring_example_runs():
     failed, attempted = doctest.testmod(dipole_trl.atomic)
     assert attempted > 0 and failed == 0
+
+
+def test_written_files_follow_the_umask_like_any_other_file(tmp_path):
+    import os
+
+    old = os.umask(0o022)
+    try:
+        write_json_atomic(tmp_path / "results.json", {"x": 1})
+        save_atomic(tmp_path / "ckpt.pt", {"w": torch.zeros(1)})
+        (tmp_path / "plain.txt").write_text("x")
+        os.umask(0o007)
+        write_text_atomic(tmp_path / "team.md", "x")
+    finally:
+        os.umask(old)
+    mode = {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()}
+    assert mode == {"results.json": 0o644, "ckpt.pt": 0o644, "plain.txt": 0o644, "team.md": 0o660}
+
+
+def test_stale_temporaries_of_a_killed_write_are_removed(tmp_path):
+    from dipole_trl.atomic import remove_stale_temporaries
+
+    write_json_atomic(tmp_path / "metadata.json", {"x": 1})
+    stale = [tmp_path / ".metadata.json.ab12cd.tmp", tmp_path / ".step_00000005.pt.x9y.tmp"]
+    for path in stale:
+        path.write_bytes(b"partial")
+    (tmp_path / "notes.tmp").write_text("a user's file")  # not a name write_atomic uses
+    assert sorted(remove_stale_temporaries(tmp_path)) == sorted(stale)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metadata.json", "notes.tmp"]

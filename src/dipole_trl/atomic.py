@@ -3,7 +3,12 @@
 Every file the library writes for others to read (checkpoints, dataset metadata, results,
 tables, plots) goes through :func:`write_atomic`: the bytes go to a temporary file beside
 the target, are flushed and fsynced, then ``os.replace``-d over it, and the directory is
-fsynced so that the rename itself survives a crash.
+fsynced so that the rename itself survives a crash. The file gets the mode any other file
+of the process gets (``0o666`` less the umask), not ``mkstemp``'s private ``0o600``: results
+and checkpoints on a shared file system stay readable to the team.
+
+A process killed between ``mkstemp`` and ``os.replace`` leaves a ``.<name>.*.tmp`` file;
+:func:`remove_stale_temporaries` clears them where the next run starts.
 
 Examples:
     >>> import tempfile, pathlib
@@ -22,19 +27,66 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
 
-__all__ = ["write_atomic", "write_json_atomic", "write_text_atomic"]
+__all__ = [
+    "file_mode",
+    "remove_stale_temporaries",
+    "write_atomic",
+    "write_json_atomic",
+    "write_text_atomic",
+]
+
+_TMP_SUFFIX = ".tmp"
+
+
+def _umask() -> int:
+    try:  # Linux: read it without changing it (os.umask would, for a moment, for every thread)
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode ``open()`` would give a new file: ``0o666`` less the process's umask."""
+    return 0o666 & ~_umask()
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Removes the temporary files that killed :func:`write_atomic` calls left in ``directory``.
+
+    Only ``.<name>.<random>.tmp`` files are touched (the names :func:`write_atomic` uses), in
+    ``directory`` itself, not below. Call it where a process starts that owns the directory
+    (a run's output, a dataset under its writer's lock): a temporary of a live writer
+    elsewhere would be removed too. Returns the paths removed.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    removed = []
+    for path in directory.glob(f".*{_TMP_SUFFIX}"):
+        if path.is_file() and path.name.count(".") >= 3:
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
 
 
 def write_atomic(path: str | os.PathLike, write: Callable[[BinaryIO], Any]) -> Path:
     """Calls ``write(f)`` on a temporary binary file beside ``path``, then renames it over ``path``.
 
     Creates missing parent directories. On any error (or interruption) the temporary file
-    is removed and ``path`` is left as it was.
+    is removed and ``path`` is left as it was. The file's mode follows the umask
+    (:func:`file_mode`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=_TMP_SUFFIX, dir=path.parent)
     try:
+        os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
