@@ -288,3 +288,50 @@ def test_example_reaches_the_collectors_success_episode_for_episode(tmp_path):
     report = json.loads(run.stdout.strip().splitlines()[-1])
     assert report["runner"]["successes"] == report["collector"]["successes"]
     assert report["runner"]["mean_episode_length"] == report["collector"]["mean_episode_length"]
+
+
+def _good_frame():
+    K = torch.tensor([[30.0, 0, 15.5], [0, 30.0, 15.5], [0, 0, 1]])
+    E = torch.eye(4)
+    E[2, 3] = 1.0
+    return {"rgb": torch.zeros(3, 32, 32, dtype=torch.uint8), "depth": torch.ones(32, 32),
+            "intrinsics": K, "extrinsics": E, "proprio": torch.zeros(9)}  # fmt: skip
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_proprio_is_refused_by_name_and_no_action_comes_out(value):
+    runner = PolicyRunner(make_policy("dipole", action_dim=9, proprio_dim=9, **SMALL), seed=0)
+    obs = _good_frame()
+    obs["proprio"][4] = value
+    with pytest.raises(ValueError, match=r"'proprio': 1 of 9 values are not finite \(index \[4\]"):
+        runner.act(obs)
+    obs = {**_good_frame(), "depth": None, "point_cloud": torch.zeros(64, 3)}
+    obs["point_cloud"][3, 1] = value
+    del obs["depth"]
+    with pytest.raises(ValueError, match=r"'point_cloud': 1 of 64 points are not finite"):
+        runner.act(obs)
+
+
+def test_a_policy_with_nan_weights_never_returns_an_action():
+    policy = make_policy("dipole", action_dim=9, proprio_dim=9, **SMALL)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.fill_(float("nan"))
+    runner = PolicyRunner(policy, seed=0)
+    with pytest.raises(FloatingPointError, match="non-finite action chunk"):
+        runner.act(_good_frame())
+
+
+def test_a_depth_dropout_warns_once_with_the_count_of_valid_pixels(caplog):
+    runner = PolicyRunner(make_policy("dipole", action_dim=9, proprio_dim=9, **SMALL), seed=0)
+    dropout = {**_good_frame(), "depth": torch.full((32, 32), float("nan"))}
+    with caplog.at_level("WARNING", logger="dipole_trl.deploy.runner"):
+        runner.act(_good_frame())
+        for _ in range(3):
+            assert torch.isfinite(runner.act(dropout)).all()
+        runner.act(_good_frame())
+        runner.act({**dropout, "depth": torch.zeros(32, 32)})  # a second dropout
+    warnings = [r.getMessage() for r in caplog.records if "valid pixels" in r.getMessage()]
+    assert len(warnings) == 2, warnings
+    assert "depth frame at step 1 has 0 valid pixels of 1024" in warnings[0]
+    assert runner.empty_frames == 4

@@ -244,6 +244,9 @@ class PolicyRunner:
         self._calls: list[float] = []
         self._inference: list[float] = []
         self._stalls = 0
+        #: depth frames without a valid pixel so far (camera dropouts; warned once each)
+        self.empty_frames = 0
+        self._in_dropout = False
         self.reset()
 
     # ------------------------------------------------------------------ construction
@@ -328,6 +331,14 @@ class PolicyRunner:
                 f"observation 'proprio': got {p.dtype} {list(p.shape)}, expected float "
                 f"[{self.proprio_dim}] (the checkpoint's proprio_dim)"
             )
+        bad = ~torch.isfinite(p)
+        if bad.any():
+            raise ValueError(
+                f"observation 'proprio': {int(bad.sum())} of {self.proprio_dim} values are not "
+                f"finite (index {bad.nonzero().flatten().tolist()}: "
+                f"{p[bad].tolist()}); expected finite values (a sensor fault must stop the "
+                "robot, not reach the policy)"
+            )
         frame["proprio"] = p.float()
         rgb = _entry(obs, "rgb")
         if self.uses_rgb or (rgb is not None and self.uses_points):
@@ -359,6 +370,8 @@ class PolicyRunner:
                     "[H, W] or [V, H, W] metres"
                 )
             d = d[self.camera.rgb_camera] if d.ndim == 3 else d
+            if not self.uses_points:  # else checked once, with the cameras, below
+                self._check_dropout(d)
             frame["depth"] = torch.from_numpy(square_depth(d, self.image_size))
         if self.uses_points:
             given = _entry(obs, "point_cloud")
@@ -368,6 +381,11 @@ class PolicyRunner:
                     raise ValueError(
                         f"observation 'point_cloud': got {pts.dtype} {list(pts.shape)}, expected "
                         f"float [{self.num_points}, 3] (the checkpoint's num_points)"
+                    )
+                if not torch.isfinite(pts).all():
+                    raise ValueError(
+                        f"observation 'point_cloud': {int((~torch.isfinite(pts)).any(-1).sum())} "
+                        f"of {self.num_points} points are not finite; expected finite points"
                     )
                 frame["points"] = pts.float()
             else:
@@ -392,6 +410,7 @@ class PolicyRunner:
                             f"observation {name!r}: got {list(value.shape)}, expected "
                             f"{[*lead, *shape]} for depth {list(d.shape)}"
                         )
+                self._check_dropout(d)
                 if rgb is not None:
                     image, points = self.camera(_array(rgb), d, k, e)
                     frame["rgb"] = image
@@ -402,6 +421,37 @@ class PolicyRunner:
             r = _array(rgb)
             frame["rgb"] = self.camera.image(r[self.camera.rgb_camera] if r.ndim == 4 else r)
         return frame
+
+    def _check_dropout(self, depth: np.ndarray) -> None:
+        """Warns at the first frame of a camera dropout: a depth frame without a valid pixel.
+
+        Valid: finite and in the camera's ``(min_depth, max_depth]``. Such a frame gives an
+        all-zero point cloud (and an empty depth image); the policy would act on it
+        silently. Each dropout warns once, with the count of valid pixels; every empty
+        frame is counted in :attr:`empty_frames`.
+        """
+        lo, hi = self.camera.min_depth, self.camera.max_depth
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(depth) & (depth > lo)
+            if hi is not None:
+                valid &= depth <= hi
+        count = int(valid.sum())
+        if count:
+            self._in_dropout = False
+            return
+        self.empty_frames += 1
+        if not self._in_dropout:
+            self._in_dropout = True
+            logger.warning(
+                "depth frame at step %d has %d valid pixels of %d (finite, in (%s, %s] m): "
+                "camera dropout, the policy acts on an empty point cloud; later empty frames "
+                "of this dropout are counted in PolicyRunner.empty_frames",
+                self._step,
+                count,
+                valid.size,
+                lo,
+                hi,
+            )
 
     def _batch(self) -> TensorDict:
         frames = list(self._history)
@@ -419,6 +469,13 @@ class PolicyRunner:
         start = time.perf_counter()
         out = self.policy(batch)
         chunk = out.get(ACTION_PRED_KEY)[0].detach().to("cpu", torch.float32)
+        bad = ~torch.isfinite(chunk)
+        if bad.any():  # never sent to a robot (NaN weights, a diverged run)
+            raise FloatingPointError(
+                f"the policy returned a non-finite action chunk ({int(bad.sum())} of "
+                f"{chunk.numel()} values NaN or inf, [T, Da] = {list(chunk.shape)}); the "
+                "runner refuses to return it: check the checkpoint's weights"
+            )
         with self._lock:
             self._inference.append(time.perf_counter() - start)
         return chunk
@@ -448,8 +505,13 @@ class PolicyRunner:
         """The action for this control tick, float32 ``[Da]`` (on the CPU).
 
         Raises:
-            KeyError / ValueError: the observation lacks a key the checkpoint needs, or
-                an entry has another shape or dtype than the checkpoint's (named).
+            KeyError / ValueError: the observation lacks a key the checkpoint needs, an
+                entry has another shape or dtype than the checkpoint's, or the
+                proprioception (or a given point cloud) is not finite (named).
+            FloatingPointError: the policy's action is not finite (never returned).
+
+        A depth frame without any valid pixel (a camera dropout) is not refused: it warns
+        once per dropout and counts in :attr:`empty_frames`.
         """
         start = time.perf_counter()
         frame = self._frame(observation)
