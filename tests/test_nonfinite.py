@@ -78,3 +78,65 @@ def test_a_policy_of_nan_actions_scores_zero_and_is_counted_diverged():
     assert result["successes"] == 0
     assert result["diverged"] == 2
     assert result["mean_episode_length"] == 1.0
+
+
+# ------------------------------------------------------------------ the rest of the stack
+def test_the_gym_adapter_ends_a_nan_step_as_a_diverged_failure():
+    pytest.importorskip("gymnasium")
+    from dipole_trl.envs.gym import SimGymEnv
+
+    env = SimGymEnv("close_box", image_size=32, num_points=64)
+    env.reset(seed=0)
+    _, reward, terminated, truncated, info = env.step(np.full(9, np.nan))
+    assert (reward, terminated, truncated) == (0.0, False, True)
+    assert info == {"success": False, "diverged": True}
+    env.close()
+
+
+def test_the_metaworld_simulator_refuses_a_nan_action_by_name():
+    pytest.importorskip("metaworld")
+    from dipole_trl.envs.metaworld import metaworld_task_class
+
+    sim = metaworld_task_class("metaworld/box-close")("L0", render=False)
+    sim.reset(0)
+    with pytest.raises(NonFiniteActionError, match=r"action: entries \[3\] are not finite"):
+        sim.step(np.array([0.0, 0.0, 0.0, np.nan]))
+    assert sim.step(np.zeros(4)) in (True, False) and not sim.unstable
+    sim.close()
+
+
+def test_a_checkpoint_with_nan_weights_scores_zero_through_evaluate_checkpoint(tmp_path):
+    """The failure as found: evaluate_checkpoint.py on a NaN checkpoint reported 2 / 2."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from dipole_trl import make_policy
+    from dipole_trl.checkpoint import save_checkpoint
+
+    policy = make_policy(
+        "dipole", action_dim=9, proprio_dim=9, image_size=32, num_points=64,
+        down_dims=(16, 32, 64), n_obs_steps=2, horizon=8, n_action_steps=4,
+        sampler="ddim", num_inference_steps=2,
+    )  # fmt: skip
+    policy.set_normalization(
+        {"action": {"min": -torch.ones(9), "max": torch.ones(9)},
+         ("observation", "proprio"): {"min": -torch.ones(9), "max": torch.ones(9)}}
+    )  # fmt: skip
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.fill_(float("nan"))
+    ckpt = save_checkpoint(
+        tmp_path / "nan.pt",
+        {"policy": policy.config.to_dict(), "model": policy.state_dict(), "ema": None,
+         "config": {"task": "close_box", "level": "L0", "seed": 42}},
+    )  # fmt: skip
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_checkpoint.py"
+    cmd = [sys.executable, str(recipe), str(ckpt), "--split", "iid", "--trials", "2",
+           "--envs", "2", "--out", str(tmp_path / "ev")]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (row,) = json.loads((tmp_path / "ev" / "results.json").read_text())["rows"]
+    assert row["successes"] == 0 and row["diverged"] == 2
+    assert "0 / 2 (2 diverged)" in proc.stdout

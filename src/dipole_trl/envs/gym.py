@@ -101,10 +101,21 @@ class SimGymEnv(gymnasium.Env):
         return self._obs(), {"success": False, "episode_seed": episode_seed, "episode_index": index}
 
     def step(self, action):
-        success = bool(self.sim.step(np.asarray(action, dtype=np.float64)))
+        """One control step. A non-finite action never reaches the simulator, and an
+        unstable simulation is not trusted: either ends the episode as a failure
+        (``truncated``, ``info["diverged"]``), as :class:`~dipole_trl.envs.torchrl_env.SimEnv` does."""
+        action = np.asarray(action, dtype=np.float64)
         self._steps += 1
+        if not np.isfinite(action).all():
+            diverged = True
+        else:
+            success = bool(self.sim.step(action))
+            diverged = bool(getattr(self.sim, "unstable", False))
+        if diverged:
+            return self._obs(), 0.0, False, True, {"success": False, "diverged": True}
         truncated = self._steps >= self.sim.max_steps
-        return self._obs(), float(success), success, truncated and not success, {"success": success}
+        info = {"success": success, "diverged": False}
+        return self._obs(), float(success), success, truncated and not success, info
 
     def render(self):
         return None if self._last is None else self._last.copy()

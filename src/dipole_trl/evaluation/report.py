@@ -81,7 +81,9 @@ def results_table(results: Sequence[Mapping[str, Any]]) -> str:
         cells += [
             r.get("masked") or "none",
             f"{r['success_rate']:.2f}",
-            f"{r['successes']} / {r['trials']}",
+            f"{r['successes']} / {r['trials']}"
+            # failures on a non-finite action or unstable physics: shown, never hidden
+            + (f" ({r['diverged']} diverged)" if r.get("diverged") else ""),
             _rate(blind.get(_cell(r))),
         ]
         lines.append("| " + " | ".join(cells) + " |")

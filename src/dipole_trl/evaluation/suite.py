@@ -149,6 +149,7 @@ def _row(result: Mapping[str, Any], *, policy: str, model: str | None, stream: i
         "successes",
         "success_rate",
         "mean_episode_length",
+        "diverged",
         "seconds",
         "videos",
     )

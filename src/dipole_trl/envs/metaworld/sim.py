@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from dipole_trl.envs.camera import RgbdCamera, look_at_quat
+from dipole_trl.envs.core import check_finite_action
 from dipole_trl.envs.metaworld.compat import require_metaworld
 from dipole_trl.envs.metaworld.levels import (
     CAMERA_EYE,
@@ -45,6 +46,13 @@ __all__ = ["MetaWorldSim", "metaworld_task_names", "metaworld_task_class"]
 
 _PREFIX = "metaworld/"
 _SCENE_BODIES = ("world", "tablelink", "RetainingWall")
+# MuJoCo's warnings that it found the state non-finite or exploding and reset it.
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADCTRL,
+)
 
 
 class MetaWorldSim:
@@ -123,6 +131,8 @@ class MetaWorldSim:
         self.placement = placement_pool(self.ENV_NAME, space.low, space.high)
         self.policy = metaworld.policies.ENV_POLICY_MAP[self.ENV_NAME]() if expert else None
         self.model, self.data = self.env.model, self.env.data
+        #: MuJoCo found the simulation unstable during this episode (and reset it).
+        self.unstable = False
         m = self.model
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, self.CAMERA)
         # 180 degrees about the camera's own z (optical) axis: (w, x, y, z) = (0, 0, 0, 1)
@@ -244,15 +254,19 @@ class MetaWorldSim:
         self._rng, self._draws = rng, 0
         self._obs, _ = self.env.reset()
         mujoco.mj_forward(m, self.data)
+        self.unstable = False
 
     def step(self, action: np.ndarray) -> bool:
         """One control step of a 4-d action (clipped to [-1, 1]); returns MetaWorld's success."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (4,):
             raise ValueError(f"action: got shape {list(np.shape(action))}, expected [4]")
+        check_finite_action(a)  # never handed to MuJoCo, which would reset the state
         a = np.clip(a, self.action_low, self.action_high).astype(np.float32)
         self._obs, _, _, _, info = self.env.step(a)
-        return bool(info["success"])
+        # MuJoCo resets an unstable simulation itself (and warns); the episode is lost
+        self.unstable |= any(self.data.warning[w].number > 0 for w in _INSTABILITY_WARNINGS)
+        return bool(info["success"]) and not self.unstable
 
     def proprio(self) -> np.ndarray:
         """Hand position, right and left finger pad positions: float32 [9]."""
