@@ -202,3 +202,60 @@ def test_grid_through_local_ray_gives_the_same_rows(killed_and_resumed, tmp_path
             out / model / CELL / "results.json"
         )
         assert _status(tmp_path, model)["attempts"] == 1
+
+
+def test_a_bad_preset_or_flag_is_refused_before_it_is_stored(tmp_path, capsys):
+    from dipole_trl.experiments.grid import main
+
+    argv = ["--models", "dipole", "--tasks", "close_box", "--levels", "L0", "--out", str(tmp_path)]
+    assert main([*argv, "--preset", "fastest"]) == 2
+    assert "--preset: got 'fastest', expected one of" in capsys.readouterr().err
+    assert main([*argv, "--preset", "smoke", "--", "--num-epochs", "0"]) == 2
+    assert "num_epochs: got 0, expected an integer >= 1" in capsys.readouterr().err
+    assert main([*argv, "--preset", "smoke", "--", "--no-such-flag"]) == 2
+    assert "--no-such-flag" in capsys.readouterr().err
+    # nothing stored: the directory is not locked to the bad configuration
+    assert not (tmp_path / "grid.json").exists()
+
+
+_SLOW_CELL = """
+import os, signal, sys, time
+open(os.environ["CELL_PID_FILE"], "w").write(str(os.getpid()))
+def stop(signum, frame):
+    print("cell: stopped by SIGTERM, unwinding", flush=True)
+    time.sleep(1.0)  # a run saving its state: the grid must wait for it
+    open(os.environ["CELL_PID_FILE"] + ".unwound", "w").write("yes")
+    sys.exit(143)
+signal.signal(signal.SIGTERM, stop)
+print("cell: step 1", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_stopped_grid_stops_and_waits_for_its_cell_and_logs_its_output(tmp_path):
+    import signal
+    import time
+
+    recipe = tmp_path / "slow_cell.py"
+    recipe.write_text(_SLOW_CELL)
+    pid_file = tmp_path / "cell.pid"
+    out = tmp_path / "grid"
+    cmd = [sys.executable, "-m", "dipole_trl.experiments.grid", "--models", "dipole",
+           "--tasks", "close_box", "--levels", "L0", "--preset", "smoke", "--out", str(out),
+           "--recipe", str(recipe)]  # fmt: skip
+    grid = subprocess.Popen(cmd, env={**os.environ, "CELL_PID_FILE": str(pid_file)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    log = out / "dipole" / CELL / "grid.log"
+    deadline = time.time() + 600  # a loaded 2-core machine starts the grid slowly
+    while not (log.exists() and "cell: step 1" in log.read_text()):  # streamed, not at exit
+        assert grid.poll() is None and time.time() < deadline, grid.communicate()
+        time.sleep(0.2)
+    grid.send_signal(signal.SIGTERM)
+    assert grid.wait(timeout=90) != 0
+    cell_pid = int(pid_file.read_text())
+    assert (tmp_path / "cell.pid.unwound").exists()  # the grid waited for it to unwind
+    with pytest.raises(ProcessLookupError):
+        os.kill(cell_pid, 0)  # and it is gone
+    assert "cell: stopped by SIGTERM, unwinding" in log.read_text()
+    status = _status(out, "dipole")
+    assert status["state"] == "interrupted" and status["returncode"] == 143

@@ -53,8 +53,12 @@ cell over several GPUs stays ``torchrun``'s job (see the recipe).
 from __future__ import annotations
 
 import argparse
+import collections
+import contextlib
+import io
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -63,7 +67,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from dipole_trl.atomic import write_json_atomic
+from dipole_trl.atomic import remove_stale_temporaries, write_json_atomic
 from dipole_trl.config import MODEL_NAMES
 from dipole_trl.envs import LEVELS, task_class
 from dipole_trl.experiments.results import ResultsError, read_cell
@@ -74,6 +78,8 @@ GRID_FORMAT = "dipole_trl.grid"
 GRID_VERSION = 1
 #: Characters of a failed run's output kept in its ``status.json``.
 ERROR_TAIL_CHARS = 4000
+#: Seconds a stopped grid waits for a cell's run to unwind after SIGTERM, before SIGKILL.
+STOP_GRACE_S = 60.0
 #: The job each cell runs when no ``--recipe`` is given: ``python -m dipole_trl.train``.
 TRAIN_MODULE = "dipole_trl.train"
 
@@ -131,6 +137,36 @@ def check_names(
     for seed in seeds:
         if not 0 <= seed < 2**31:
             raise GridError(f"--seeds: got {seed}, expected 0 <= seed < 2**31")
+
+
+def check_flags(cells: Sequence[Cell], config: GridConfig, root: Path, data_dir: Path) -> None:
+    """Parses every distinct model / task / level's command as the training job will.
+
+    A bad ``--preset`` or pass-through flag is refused here, naming the flag, before
+    ``grid.json`` stores it (once stored, a grid's configuration may not change).
+
+    Raises:
+        GridError: the job's own message (the flag, the value and what was expected).
+    """
+    from dipole_trl.train import parse_config  # the job's parser: torch, tyro
+
+    seen = set()
+    for cell in cells:
+        if (cell.model, cell.task, cell.level) in seen:
+            continue
+        seen.add((cell.model, cell.task, cell.level))
+        argv = cell_command(cell, root, config, data_dir)[3:]  # after python -m dipole_trl.train
+        said = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(said):
+                parse_config(argv)
+        except SystemExit as err:
+            text = " ".join(f"{'' if err.code in (None, 2) else err.code} {said.getvalue()}"
+                            .replace("│", " ").split())  # fmt: skip
+            raise GridError(
+                f"--preset {config.preset!r} / flags after -- {list(config.extra)} for "
+                f"--models {cell.model}: {text}"
+            ) from None
 
 
 def load_or_create_grid(root: Path, config: GridConfig, cells: Sequence[Cell]) -> dict[str, Any]:
@@ -235,6 +271,7 @@ def run_cell(
     """
     root, out = Path(root), cell.directory(root)
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)  # a killed grid's half-written status.json
     status_path = out / "status.json"
     status = _read_status(status_path)
     if cell_is_done(cell, root, config.preset):
@@ -254,23 +291,63 @@ def run_cell(
     write_json_atomic(status_path, status)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     t0 = time.perf_counter()
+    tail: collections.deque[str] = collections.deque()
     with open(out / "grid.log", "a") as log:
         log.write(f"\n=== attempt {status['attempts']}: {' '.join(cmd)}\n")
         log.flush()
-        proc = subprocess.run(
+        proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
         )
-        log.write(proc.stdout)
+        try:
+            # streamed line by line: a killed attempt's output is in grid.log up to the kill
+            for line in proc.stdout:
+                _keep(log, tail, line)
+            proc.wait()
+        except BaseException:  # the grid is stopped: stop the run too, and wait for it
+            _keep(log, tail, _stop_child(proc))
+            status.update(
+                state="interrupted",
+                returncode=proc.returncode,
+                seconds=round(time.perf_counter() - t0, 1),
+                finished=time.time(),
+                error_tail="".join(tail)[-ERROR_TAIL_CHARS:],
+            )
+            write_json_atomic(status_path, status)
+            raise
     done = proc.returncode == 0 and cell_is_done(cell, root, config.preset)
     status.update(
         state="done" if done else ("failed" if proc.returncode else "incomplete"),
         returncode=proc.returncode,
         seconds=round(time.perf_counter() - t0, 1),
         finished=time.time(),
-        error_tail=None if done else proc.stdout[-ERROR_TAIL_CHARS:],
+        error_tail=None if done else "".join(tail)[-ERROR_TAIL_CHARS:],
     )
     write_json_atomic(status_path, status)
     return {**status, "skipped": False}
+
+
+def _keep(log, tail: collections.deque, text: str) -> None:
+    """Appends ``text`` to the cell's log (flushed) and to the tail kept for ``status.json``."""
+    if not text:
+        return
+    log.write(text)
+    log.flush()
+    tail.append(text)
+    while len(tail) > 1 and sum(map(len, tail)) - len(tail[0]) >= ERROR_TAIL_CHARS:
+        tail.popleft()
+
+
+def _stop_child(proc: subprocess.Popen) -> str:
+    """SIGTERM to a cell's run (it unwinds, its last checkpoint stays), then waits for it;
+    SIGKILL after :data:`STOP_GRACE_S`. Returns the output it wrote meanwhile."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        rest, _ = proc.communicate(timeout=STOP_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        rest, _ = proc.communicate()
+    return rest or ""
 
 
 def _run_local(cells, root, config, data_dir, recipe) -> list[dict[str, Any]]:
@@ -375,6 +452,9 @@ def run_grid(
     data_dir = Path(data_dir).resolve() if data_dir is not None else root / "data"
     config = GridConfig(preset=preset, extra=tuple(extra))
     cells = [Cell(m, t, lv, s) for m in models for t in tasks for lv in levels for s in seeds]
+    if recipe is None:  # what would lock the directory is refused before it is stored
+        check_flags(cells, config, root, data_dir)
+    remove_stale_temporaries(root)
     load_or_create_grid(root, config, cells)
     if engine == "local":
         statuses = _run_local(cells, root, config, data_dir, recipe)
@@ -433,6 +513,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         help=f"a recipe script run with each cell's flags (default python -m {TRAIN_MODULE})",
     )
     args = parser.parse_args(argv)
+    # a stopped grid (SIGTERM: a scheduler, kill) unwinds so that the running cell's job
+    # is stopped and waited for, not left running
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         summary = run_grid(
             args.models,
@@ -452,6 +535,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(json.dumps(summary))
     return 1 if summary["failed"] else 0
+
+
+def _terminated(signum: int, frame) -> None:
+    print(f"grid: stopped by signal {signal.Signals(signum).name}", file=sys.stderr, flush=True)
+    sys.exit(128 + signum)
 
 
 if __name__ == "__main__":
