@@ -376,3 +376,100 @@ def test_the_package_job_is_the_recipes_job(uninterrupted, data_dir, tmp_path):
     assert _losses(out) == _losses(uninterrupted)
     stored = json.loads((out / "config.json").read_text())
     assert stored["preset"] == "smoke" and stored["variant"] is None
+
+
+# ------------------------------------------------------------------ nothing silently wrong
+def test_a_diverging_run_stops_by_name_before_any_checkpoint(data_dir, tmp_path):
+    out = tmp_path / "diverged"
+    proc = _smoke(out, data_dir, "--skip-eval", "--lr", "1e30", check=False)
+    assert proc.returncode != 0
+    assert "training diverged: the loss is not finite (NaN or inf) since step" in proc.stderr
+    assert not (out / "checkpoint.pt").exists() and not list(out.glob("checkpoints/*.pt"))
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--num-epochs", "0"], "num_epochs: got 0, expected an integer >= 1"),
+        (["--num-epochs", "-1"], "num_epochs: got -1, expected an integer >= 1"),
+        (["--steps-per-epoch", "0"], "steps_per_epoch: got 0"),
+        (["--num-demos", "0"], "num_demos: got 0"),
+        (["--batch-size", "0"], "batch_size: got 0"),
+        (["--checkpoint-every", "0"], "checkpoint_every: got 0"),
+        (["--log-every", "0"], "log_every: got 0"),
+        (["--eval-trials", "0"], "eval_trials: got 0"),
+        (["--image-size", "4"], "image_size: got 4, expected >= 32"),
+        (["--lr", "0"], "lr: got 0.0, expected a finite learning rate > 0"),
+        (["--level", "L7"], "--level: got 'L7'"),
+        (["--task", "close_boxx"], "unknown task 'close_boxx'"),
+    ],
+)
+def test_every_run_field_is_checked_before_any_work(flags, message, capsys):
+    from dipole_trl.train import parse_config
+
+    with pytest.raises(SystemExit) as err:
+        parse_config(["--preset", "smoke", *flags])
+    # tyro draws the policy's errors in a box: read its text as one line
+    said = f"{err.value.code} {capsys.readouterr().err}".replace("│", " ")
+    assert message in " ".join(said.split()), said
+
+
+def _copy_run(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_reused_out_is_refused_and_overwrite_clears_only_a_run(uninterrupted, data_dir, tmp_path):
+    from dipole_trl.config import ConfigError
+    from dipole_trl.run_config import preset_config
+    from dipole_trl.train import prepare_out, train
+
+    out = _copy_run(uninterrupted, tmp_path / "reused")
+    before = (out / "checkpoints" / "step_00000005.pt").read_bytes()
+    cfg = preset_config("smoke", out=str(out), data_dir=str(data_dir), skip_eval=True)
+    with pytest.raises(ConfigError, match=r"--out .*reused: holds \['checkpoint.pt', 'checkpoints'"):
+        train(cfg)
+    assert (out / "checkpoints" / "step_00000005.pt").read_bytes() == before  # untouched
+    (out / "notes.txt").write_text("a user's file")
+    overwrite = preset_config("smoke", out=str(out), data_dir=str(data_dir), overwrite=True)
+    with pytest.raises(ConfigError, match=r"also holds \['notes.txt'\].*nothing was deleted"):
+        prepare_out(out, overwrite)
+    assert (out / "checkpoint.pt").exists()
+    (out / "notes.txt").unlink()
+    (out / ".checkpoint.pt.k1ll3d.tmp").write_bytes(b"partial")  # a killed save's leftover
+    prepare_out(out, overwrite)
+    assert list(out.iterdir()) == []
+
+
+def test_resume_refuses_every_changed_training_field_by_name(uninterrupted, data_dir, tmp_path):
+    from dipole_trl.checkpoint import CheckpointError
+    from dipole_trl.config import ConfigError
+    from dipole_trl.run_config import check_resume, preset_config
+    from dipole_trl.train import train
+
+    out = _copy_run(uninterrupted, tmp_path / "changed")
+    changed = preset_config(
+        "smoke", out=str(out), data_dir=str(data_dir), resume=True, skip_eval=True,
+        lr=5e-4, batch_size=8, num_epochs=14,
+    )  # fmt: skip
+    with pytest.raises(ConfigError) as err:
+        train(changed)
+    said = str(err.value)
+    assert "config.json holds a run started with other settings" in said
+    for part in ("batch_size: 4 in the run, 8 now", "num_epochs: 2 in the run, 14 now",
+                 "lr: 0.0001 in the run, 0.0005 now"):  # fmt: skip
+        assert part in said, said
+    # the checkpoint's own record is checked too (a run directory without config.json)
+    (out / "config.json").unlink()
+    with pytest.raises((ConfigError, CheckpointError), match=r"checkpoint .*step_00000010.pt holds a run"):
+        train(changed)
+    # where files live, speed and evaluation may change; nothing that moves a weight
+    stored = json.loads((uninterrupted / "config.json").read_text())
+    check_resume(stored, preset_config("smoke", out="elsewhere", data_dir=str(data_dir),
+                                       resume=True, eval_trials=7, prefetch=2), "config.json")  # fmt: skip
+    with pytest.raises(ConfigError, match=r"policy.down_dims: \[16, 32, 64\] in the run"):
+        bigger = preset_config("smoke", data_dir=str(data_dir), resume=True)
+        bigger.policy = bigger.policy.replace(down_dims=(32, 64, 128))
+        check_resume(stored, bigger, "config.json")

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import random
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -269,11 +269,14 @@ def restore_training_state(
     sampler: Any,
     rank: int = 0,
     map_location: str | torch.device = "cpu",
+    check_run: Callable[[dict], None] | None = None,
 ) -> int:
     """Loads a :func:`training_state` checkpoint into the run's objects; returns its step.
 
     The checkpoint must hold the same policy config (a mismatch is refused naming the
     field); the RNG states (this ``rank``'s) and the sampler continue where they were.
+    ``check_run``, if given, is called with the checkpoint's run configuration
+    (``state["config"]``) before anything is loaded and raises to refuse it.
     """
     state = load_checkpoint(path, map_location=map_location)
     stored, here = state.get("policy", {}), config.to_dict()
@@ -283,6 +286,8 @@ def restore_training_state(
             f"{k} is {stored.get(k)!r} in the checkpoint and {here.get(k)!r} here" for k in diff
         )
         raise CheckpointError(f"checkpoint {path} does not match this run's policy: {pairs}")
+    if check_run is not None:
+        check_run(dict(state.get("config") or {}))
     policy.load_state_dict(state["model"])
     ema.load_state_dict(state["ema"])
     optimizer.load_state_dict(state["optimizer"])

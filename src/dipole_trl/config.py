@@ -421,6 +421,12 @@ class PolicyConfig:
                 "crop_size",
                 f"0 (no crop) or >= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
             )
+        if not self.crop_size and spec.get("rgb") and spec.get("encoder", "resnet18") == "resnet18":
+            need(  # the image goes to the ResNet-18 uncropped
+                self.image_size >= 32,
+                "image_size",
+                f">= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
+            )
         need(self.sampler in get_args(SamplerName), "sampler", f"one of {get_args(SamplerName)}")
         need(
             self.dropout_granularity in (None, *get_args(Granularity)),

@@ -19,12 +19,20 @@ Examples:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from dipole_trl.config import ConfigError, PolicyConfig
 
-__all__ = ["PRESETS", "TrainConfig", "preset_config", "preset_policy_fields"]
+__all__ = [
+    "PRESETS",
+    "RESUMABLE_FIELDS",
+    "TrainConfig",
+    "check_resume",
+    "preset_config",
+    "preset_policy_fields",
+]
 
 
 @dataclass
@@ -98,7 +106,11 @@ class TrainConfig:
     wandb_online: bool = False
     """Let wandb sync to its server."""
     resume: bool = False
-    """Continue from the latest checkpoint in --out."""
+    """Continue from the latest checkpoint in --out (every training field must be the
+    checkpoint's; see RESUMABLE_FIELDS for the few that may change)."""
+    overwrite: bool = False
+    """Clear this run's outputs from a --out that holds another run before starting;
+    without it (and without --resume) a non-empty --out is refused."""
     # evaluation (paper: 100 IID + 100 OOD trials)
     eval_trials: int = 100
     """Trials per split (and per masking)."""
@@ -124,6 +136,80 @@ class TrainConfig:
     @property
     def total_steps(self) -> int:
         return self.num_epochs * self.steps_per_epoch
+
+    def check(self) -> None:
+        """Refuses a configuration that would train or evaluate nothing, or crash later.
+
+        Every field is checked here; :func:`~dipole_trl.train.parse_config` and
+        :func:`~dipole_trl.train.train` call it before any demonstration is generated or
+        any step is taken (the policy's own fields are checked by
+        :class:`~dipole_trl.config.PolicyConfig` when it is built).
+
+        Raises:
+            ConfigError: names the first bad field, the value received and the one expected.
+        """
+
+        def need(ok: bool, name: str, expected: str) -> None:
+            if not ok:
+                raise ConfigError(f"{name}: got {getattr(self, name)!r}, expected {expected}")
+
+        def integer(name: str, low: int) -> None:
+            value = getattr(self, name)
+            need(
+                isinstance(value, int) and not isinstance(value, bool) and value >= low,
+                name,
+                f"an integer >= {low}",
+            )
+
+        for name in (
+            "num_demos",
+            "batch_size",
+            "num_epochs",
+            "steps_per_epoch",
+            "log_every",
+            "checkpoint_every",
+            "eval_trials",
+            "eval_envs",
+            "gen_workers",
+        ):
+            integer(name, 1)
+        for name in ("warmup_steps", "dart_steps", "num_videos"):
+            integer(name, 0)
+        integer("prefetch", -1)
+        need(0 <= self.seed < 2**31, "seed", "0 <= seed < 2**31")
+        finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
+        need(finite(self.lr) and self.lr > 0, "lr", "a finite learning rate > 0")
+        need(finite(self.rgb_lr) and self.rgb_lr >= 0, "rgb_lr", "a finite rate >= 0 (0: --lr)")
+        need(
+            finite(self.weight_decay) and self.weight_decay >= 0, "weight_decay", "a finite number >= 0"
+        )
+        need(
+            len(self.betas) == 2 and all(finite(b) and 0 <= b < 1 for b in self.betas),
+            "betas",
+            "two numbers in [0, 1)",
+        )
+        need(finite(self.ema_power) and self.ema_power > 0, "ema_power", "a finite number > 0")
+        need(
+            finite(self.ema_max_decay) and 0 <= self.ema_max_decay <= 1,
+            "ema_max_decay",
+            "a number in [0, 1]",
+        )
+        need(finite(self.dart_noise) and self.dart_noise >= 0, "dart_noise", "metres >= 0")
+        need(
+            not (self.dart_steps and not self.dart_noise > 0),
+            "dart_steps",
+            f"0 with dart_noise {self.dart_noise} (perturbing K steps needs a noise > 0)",
+        )
+        need(
+            len(self.eval_splits) >= 1 and set(self.eval_splits) <= {"iid", "ood"},
+            "eval_splits",
+            "one or more of 'iid', 'ood'",
+        )
+        need(
+            not (self.resume and self.overwrite),
+            "overwrite",
+            "False with resume=True (resume continues the run that overwrite would clear)",
+        )
 
 
 # A preset is (policy fields, run fields). Policy fields a model does not have (the
@@ -201,6 +287,81 @@ PRESETS: dict[str, tuple[dict, dict]] = {
         ),
     ),
 }
+
+
+RESUMABLE_FIELDS: tuple[str, ...] = (
+    "out",
+    "data_dir",
+    "device",
+    "gen_workers",
+    "prefetch",
+    "log_every",
+    "checkpoint_every",
+    "logger",
+    "wandb_online",
+    "resume",
+    "overwrite",
+    "eval_trials",
+    "eval_splits",
+    "eval_envs",
+    "eval_parallel",
+    "eval_masked",
+    "eval_blind",
+    "eval_untrained",
+    "eval_raw",
+    "num_videos",
+    "skip_eval",
+)
+"""Run fields a ``--resume`` may change: where files live, how fast the job runs, what is
+logged and how the trained policy is evaluated. None of them changes a weight: every other
+field (the optimization, the data, the schedule's length, the seed, the precision, the
+policy) must equal the checkpoint's, or the resumed run would not be the one that was
+started."""
+
+
+def check_resume(stored: dict[str, Any], cfg: TrainConfig, source: str) -> None:
+    """Refuses to resume a run whose training fields differ from the stored ones.
+
+    Args:
+        stored: the run configuration the run was started with (a checkpoint's
+            ``"config"`` or the run's ``config.json``).
+        cfg: this call's configuration.
+        source: the file ``stored`` came from (named in the error).
+
+    Raises:
+        ConfigError: names every differing field with both values. Fields the stored
+            configuration does not hold (an older run) are not compared.
+    """
+    from dataclasses import asdict
+
+    here = {**asdict(cfg), "policy": cfg.policy.to_dict()}
+    diff = []
+    for name, value in here.items():
+        if name in RESUMABLE_FIELDS or name not in stored:
+            continue
+        old = stored[name]
+        if name == "policy":
+            # dimensions come from the data, after this check: compare what was asked for
+            keys = [k for k in value if k not in ("action_dim", "proprio_dim") and k in old]
+            changed = [k for k in keys if _plain(old[k]) != _plain(value[k])]
+            diff += [f"policy.{k}: {old[k]!r} in the run, {value[k]!r} now" for k in changed]
+        elif _plain(old) != _plain(value):
+            diff.append(f"{name}: {old!r} in the run, {value!r} now")
+    if diff:
+        raise ConfigError(
+            f"--resume: {source} holds a run started with other settings ({'; '.join(diff)}); "
+            "resume with the run's own flags, or start a new run in another --out (or with "
+            "--overwrite)"
+        )
+
+
+def _plain(value: Any) -> Any:
+    """Tuples and lists compare equal (JSON stores tuples as lists)."""
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
 
 
 def preset_policy_fields(preset: str, model: str = "dipole") -> dict[str, Any]:

@@ -43,6 +43,7 @@ import argparse
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -56,6 +57,7 @@ import torch.distributed as dist
 import tyro
 from tqdm import tqdm
 
+from dipole_trl.atomic import remove_stale_temporaries, write_json_atomic, write_text_atomic
 from dipole_trl.checkpoint import (
     build_policy,
     get_rng_state,
@@ -67,12 +69,13 @@ from dipole_trl.checkpoint import (
 from dipole_trl.config import ConfigError, PolicyConfig
 from dipole_trl.data import DemonstrationBuffer
 from dipole_trl.data.demos import ensure_demonstrations
+from dipole_trl.envs import LEVELS, task_class
 from dipole_trl.evaluation import make_cells, plot_success, results_table, run_suite, write_results
 from dipole_trl.keys import ACTION_KEY, PROPRIO_KEY
 from dipole_trl.modules.baselines import pretrained_from
 from dipole_trl.objectives import DiffusionLoss
 from dipole_trl.pretrain import load_pretrained_encoder
-from dipole_trl.run_config import PRESETS, TrainConfig, preset_config
+from dipole_trl.run_config import PRESETS, TrainConfig, check_resume, preset_config
 from dipole_trl.training import (
     EMA,
     autocast_dtype,
@@ -122,7 +125,71 @@ def parse_config(argv: Sequence[str] | None = None) -> TrainConfig:
             f"--dart-steps: got {cfg.dart_steps} with --dart-noise {cfg.dart_noise}, "
             "expected steps >= 0, and a noise > 0 when steps > 0"
         )
+    try:  # every run field, and the task and level, before any work
+        cfg.check()
+        task_class(cfg.task)
+    except (ConfigError, ValueError, ImportError) as err:
+        raise SystemExit(f"error: {err}") from None
+    if cfg.level not in LEVELS:
+        raise SystemExit(f"--level: got {cfg.level!r}, expected one of {list(LEVELS)}")
     return cfg
+
+
+#: What a run writes in its --out: what --overwrite clears.
+RUN_OUTPUTS = (
+    "config.json",
+    "checkpoint.pt",
+    "checkpoints",
+    "logs",
+    "videos",
+    "eval",
+    "results.json",
+    "results.md",
+    "success.png",
+    "train_summary.json",
+)
+
+
+def prepare_out(out: Path, cfg: TrainConfig) -> None:
+    """Makes ``out`` hold this run only, before any work; removes stale temporaries.
+
+    Without ``resume``, a non-empty ``out`` is refused (another run's checkpoints would be
+    overwritten and a later ``--resume`` would mix the two); ``overwrite`` clears the
+    run outputs (:data:`RUN_OUTPUTS`) first, and refuses a directory holding anything
+    else. With ``resume``, the run's ``config.json`` must match ``cfg``
+    (:func:`~dipole_trl.run_config.check_resume`).
+
+    Raises:
+        ConfigError: names ``out``, what it holds and the flags that would proceed.
+    """
+    for directory in (out, out / "checkpoints"):
+        remove_stale_temporaries(directory)  # a killed save's leftovers
+    entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    if cfg.resume:
+        recorded = out / "config.json"
+        if recorded.is_file():
+            try:
+                stored = json.loads(recorded.read_text())
+            except ValueError as err:
+                raise ConfigError(f"--resume: {recorded} is not valid JSON ({err})") from None
+            check_resume(stored, cfg, str(recorded))
+    elif entries:
+        if not cfg.overwrite:
+            raise ConfigError(
+                f"--out {out}: holds {entries[:6]}{' ...' if len(entries) > 6 else ''} "
+                "(another run?); pass --resume to continue it, --overwrite to clear it, or "
+                "another --out"
+            )
+        unknown = [name for name in entries if name not in RUN_OUTPUTS]
+        if unknown:
+            raise ConfigError(
+                f"--overwrite: {out} also holds {unknown}, which no run writes; remove them "
+                "or pick another --out (nothing was deleted)"
+            )
+        for name in entries:
+            path = out / name
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def git_commit() -> str | None:
@@ -142,6 +209,7 @@ def train(cfg: TrainConfig) -> dict | None:
     than 0) the training summary; ``None`` when stopped early by the test hook
     ``DIPOLE_TRL_STOP_AT_STEP``.
     """
+    cfg.check()  # a config built in Python gets the command line's checks
     # ------------------------------------------------------------------ distributed
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
     device = torch.device(cfg.device)
@@ -156,8 +224,9 @@ def train(cfg: TrainConfig) -> dict | None:
     is_main, commit, out = rank == 0, git_commit(), Path(cfg.out)
     run_config = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict()}
     if is_main:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(run_config, indent=2))
+        # before any work: --out holds this run, or nothing (never two runs mixed)
+        prepare_out(out, cfg)
+        write_json_atomic(out / "config.json", run_config)
     # A test hook, not a user option: stop after this step as if the job were killed.
     stop_at_step = int(os.environ.get("DIPOLE_TRL_STOP_AT_STEP", "0"))
 
@@ -238,6 +307,7 @@ def train(cfg: TrainConfig) -> dict | None:
     if cfg.resume and latest is not None:
         step = restore_training_state(
             latest,
+            check_run=lambda stored: check_resume(stored, cfg, f"checkpoint {latest}"),
             config=policy_cfg,
             policy=policy,
             ema=ema,
@@ -286,6 +356,21 @@ def train(cfg: TrainConfig) -> dict | None:
         total=cfg.total_steps, initial=step, desc="train", disable=not is_main, dynamic_ncols=True
     )
     loss = None  # stays None when resumed from the final step (a run killed during evaluation)
+    # the first step whose loss was not finite (-1: none), kept on the device: checked at
+    # every log step and before every checkpoint, so a diverged run never saves weights
+    bad_step = torch.full((), -1, dtype=torch.long, device=device)
+
+    def check_finite(at: int) -> None:
+        first = int(bad_step)
+        if first >= 0:
+            bar.close()
+            raise FloatingPointError(
+                f"training diverged: the loss is not finite (NaN or inf) since step {first} "
+                f"(checked at step {at}); no checkpoint of these weights is written. Lower "
+                f"--lr (now {cfg.lr}), check --precision ({cfg.precision}), or the "
+                f"demonstrations in {data}"
+            )
+
     while step < cfg.total_steps:
         t0 = time.perf_counter()
         batch = buffer.sample()  # on the device
@@ -294,6 +379,9 @@ def train(cfg: TrainConfig) -> dict | None:
             device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None
         ):
             loss = train_loss(batch)["loss_diffusion"]
+        bad_step = torch.where(
+            torch.isfinite(loss.detach()) | (bad_step >= 0), bad_step, torch.full_like(bad_step, step + 1)
+        )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         log_now = logger is not None and ((step + 1) % cfg.log_every == 0 or step == 0)
@@ -305,6 +393,7 @@ def train(cfg: TrainConfig) -> dict | None:
         step += 1
         t2 = time.perf_counter()
         if log_now:
+            check_finite(step)
             logger.log_scalar("loss", loss.item(), step)
             logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
             logger.log_scalar("time_data_s", t1 - t0, step)
@@ -314,6 +403,7 @@ def train(cfg: TrainConfig) -> dict | None:
             bar.set_postfix(loss=f"{loss.item():.4f}")
         bar.update(1)
         if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
+            check_finite(step)
             save(out / "checkpoints" / f"step_{step:08d}.pt")
         if stop_at_step and stop_at_step <= step < cfg.total_steps:
             bar.close()
@@ -322,6 +412,7 @@ def train(cfg: TrainConfig) -> dict | None:
             _shutdown(world)
             return None
     bar.close()
+    check_finite(step)
     save(out / "checkpoint.pt")
     summary = {
         "steps": step,
@@ -334,7 +425,7 @@ def train(cfg: TrainConfig) -> dict | None:
         summary["param_checksums"] = gather(checksum.item())
         summary["ranks_in_sync"] = len(set(summary["param_checksums"])) == 1
     if is_main:
-        (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
+        write_json_atomic(out / "train_summary.json", summary)
     _shutdown(world)
     if not is_main or cfg.skip_eval:
         return summary
@@ -391,7 +482,7 @@ def train(cfg: TrainConfig) -> dict | None:
         train=summary,
     )
     table = results_table(rows)
-    (out / "results.md").write_text(f"# {policy_cfg.model} on {cfg.task} {cfg.level}\n\n{table}\n")
+    write_text_atomic(out / "results.md", f"# {policy_cfg.model} on {cfg.task} {cfg.level}\n\n{table}\n")
     plot_success(rows, out / "success.png")
     print(table)
     return json.loads(report.read_text())
@@ -424,7 +515,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "dipole_trl.train") -> d
     says so on stderr, naming ``prog``: a run ended this way is otherwise silent.
     """
     signal.signal(signal.SIGTERM, _terminated(prog))
-    return train(parse_config(argv))
+    cfg = parse_config(argv)
+    try:
+        return train(cfg)
+    except ConfigError as err:  # a reused --out, a resume with other flags: named, no traceback
+        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":
