@@ -71,6 +71,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     seed = args.seed if args.seed is not None else int(run.get("seed", 42))
     policy = load_policy(args.checkpoint, ema=not args.raw, map_location=args.device)
     policy.set_sampler(args.sampler, args.num_inference_steps)
+    for modality in args.masked:  # before any env is built, naming the flag
+        try:
+            with policy.masked(modality):
+                pass
+        except ValueError as err:
+            parser.error(f"--masked {modality}: {err}")
     baselines, untrained, blind = [], None, None
     if args.untrained:  # as the training recipe builds it: same seed, same normalization
         untrained = build_policy(policy.config, seed=seed).to(args.device)

@@ -195,6 +195,12 @@ def _no_quat(f):
     del f["data/demo_5/obs/robot0_eef_quat"]
 
 
+def _string_actions(f):
+    shape = f["data/demo_2/actions"].shape
+    del f["data/demo_2/actions"]
+    f["data/demo_2"].create_dataset("actions", data=np.full(shape, b"0.1", dtype="S3"))
+
+
 @pytest.mark.parametrize(
     "edit, message",
     [
@@ -206,6 +212,7 @@ def _no_quat(f):
             r"data/demo_4 attrs\['camera_info'\]: camera 'agentview' has no 'intrinsics'",
         ),
         (_no_quat, r"data/demo_5/obs: missing key 'robot0_eef_quat'"),
+        (_string_actions, r"data/demo_2/actions: got dtype \|S3 .*expected numbers"),
     ],
 )
 def test_bad_files_are_refused_by_name_and_leave_nothing(tmp_path, edit, message):

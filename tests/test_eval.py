@@ -512,3 +512,29 @@ def test_collector_loop_counts_the_lockstep_episodes():
     assert set(calls["lockstep"]) == {3} and min(calls["collector"]) < 3
     with pytest.raises(ValueError, match="loop"):
         _evaluate_oracle(loop="gym")
+
+
+def test_evaluate_checkpoint_names_a_masking_the_model_cannot_do(tmp_path):
+    """--masked rgb on pc_dp3 used to end in a cleanup error that hid the real one."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from dipole_trl import make_policy
+    from dipole_trl.checkpoint import save_checkpoint
+
+    policy = make_policy("pc_dp3", action_dim=9, proprio_dim=9, image_size=32, num_points=64,
+                         down_dims=(16, 32, 64), horizon=8, n_action_steps=4)  # fmt: skip
+    ckpt = save_checkpoint(
+        tmp_path / "pc.pt",
+        {"policy": policy.config.to_dict(), "model": policy.state_dict(), "ema": None,
+         "config": {"task": "close_box", "level": "L0", "seed": 42}},
+    )  # fmt: skip
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "evaluate_checkpoint.py"
+    proc = subprocess.run(
+        [sys.executable, str(recipe), str(ckpt), "--masked", "rgb", "--trials", "1"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "--masked rgb: masked: got 'rgb', the 'pc_dp3' model can mask" in proc.stderr
+    assert "Traceback" not in proc.stderr

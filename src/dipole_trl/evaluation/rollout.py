@@ -399,6 +399,9 @@ def evaluate(
 
     n_obs_steps = attr(n_obs_steps, "n_obs_steps")
     n_action_steps = attr(n_action_steps, "n_action_steps")
+    if masked_modality != "none" and hasattr(policy, "masked"):
+        with policy.masked(masked_modality):  # refused here, before any env is built
+            pass
     start = time.perf_counter()
     env_kwargs = dict(env_kwargs or {})
     # stack only the observations the policy reads (other keys, e.g. "expert_action", are

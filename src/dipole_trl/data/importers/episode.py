@@ -49,7 +49,14 @@ class DatasetImportError(ValueError):
 
 
 def check_finite(values: np.ndarray, where: str) -> None:
-    """Raises :class:`DatasetImportError` at the first step holding NaN or inf."""
+    """Raises :class:`DatasetImportError` at the first step holding NaN or inf, or when the
+    values are not numbers at all (strings, objects), naming ``where`` and the dtype."""
+    values = np.asarray(values)
+    if not (np.issubdtype(values.dtype, np.number) or values.dtype == np.bool_):
+        raise DatasetImportError(
+            f"{where}: got dtype {values.dtype} (e.g. {values.reshape(-1)[:3].tolist()}), "
+            "expected numbers (float or int)"
+        )
     flat = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
     bad = ~np.isfinite(flat).all(-1)
     if bad.any():
