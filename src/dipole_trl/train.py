@@ -13,8 +13,12 @@ Usage::
     python -m dipole_trl.train --preset paper --model rgb_resnet18
     python -m dipole_trl.train --preset paper --model dipole_no_dropout
 
-    # continue an interrupted run exactly where its last checkpoint left it
+    # continue an interrupted run exactly where its last checkpoint left it (with the
+    # run's own flags: a changed training field is refused, naming it)
     python -m dipole_trl.train --preset quick --out runs/quick --resume
+
+    # an --out holding another run is refused; --overwrite clears that run first
+    python -m dipole_trl.train --preset smoke --out runs/smoke --overwrite
 
     # data-parallel training (gloo on CPU, NCCL on GPUs), rank 0 logs and saves
     torchrun --nproc_per_node=2 -m dipole_trl.train --preset smoke --out runs/ddp
@@ -361,7 +365,11 @@ def train(cfg: TrainConfig) -> dict | None:
     bad_step = torch.full((), -1, dtype=torch.long, device=device)
 
     def check_finite(at: int) -> None:
-        first = int(bad_step)
+        flag = bad_step
+        if world > 1:  # every rank stops together (a rank left in a collective would hang)
+            flag = bad_step.clone()
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        first = int(flag)
         if first >= 0:
             bar.close()
             raise FloatingPointError(
@@ -393,7 +401,8 @@ def train(cfg: TrainConfig) -> dict | None:
         step += 1
         t2 = time.perf_counter()
         if log_now:
-            check_finite(step)
+            if world == 1:  # under DDP only where every rank is (checkpoints, the end)
+                check_finite(step)
             logger.log_scalar("loss", loss.item(), step)
             logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
             logger.log_scalar("time_data_s", t1 - t0, step)
