@@ -414,24 +414,30 @@ def test_every_run_field_is_checked_before_any_work(flags, message, capsys):
     assert message in " ".join(said.split()), said
 
 
-def _copy_run(src: Path, dst: Path) -> Path:
-    import shutil
+def _a_run_directory(out: Path, data_dir: Path) -> Path:
+    """What a smoke run leaves in ``out`` (its config.json, checkpoints), without training."""
+    from dataclasses import asdict
 
-    shutil.copytree(src, dst)
-    return dst
+    from dipole_trl.run_config import preset_config
+
+    cfg = preset_config("smoke", out=str(out), data_dir=str(data_dir), skip_eval=True)
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "config.json").write_text(json.dumps({**asdict(cfg), "policy": cfg.policy.to_dict()}))
+    for name in ("checkpoints/step_00000005.pt", "checkpoints/step_00000010.pt", "checkpoint.pt"):
+        (out / name).write_bytes(b"weights of the first run")
+    return out
 
 
-def test_a_reused_out_is_refused_and_overwrite_clears_only_a_run(uninterrupted, data_dir, tmp_path):
+def test_a_reused_out_is_refused_and_overwrite_clears_only_a_run(data_dir, tmp_path):
     from dipole_trl.config import ConfigError
     from dipole_trl.run_config import preset_config
     from dipole_trl.train import prepare_out, train
 
-    out = _copy_run(uninterrupted, tmp_path / "reused")
-    before = (out / "checkpoints" / "step_00000005.pt").read_bytes()
+    out = _a_run_directory(tmp_path / "reused", data_dir)
     cfg = preset_config("smoke", out=str(out), data_dir=str(data_dir), skip_eval=True)
     with pytest.raises(ConfigError, match=r"--out .*reused: holds \['checkpoint.pt', 'checkpoints'"):
-        train(cfg)
-    assert (out / "checkpoints" / "step_00000005.pt").read_bytes() == before  # untouched
+        train(cfg)  # refused before any work: no demonstration, no step
+    assert (out / "checkpoints" / "step_00000005.pt").read_bytes() == b"weights of the first run"
     (out / "notes.txt").write_text("a user's file")
     overwrite = preset_config("smoke", out=str(out), data_dir=str(data_dir), overwrite=True)
     with pytest.raises(ConfigError, match=r"also holds \['notes.txt'\].*nothing was deleted"):
@@ -441,32 +447,39 @@ def test_a_reused_out_is_refused_and_overwrite_clears_only_a_run(uninterrupted, 
     (out / ".checkpoint.pt.k1ll3d.tmp").write_bytes(b"partial")  # a killed save's leftover
     prepare_out(out, overwrite)
     assert list(out.iterdir()) == []
+    # and the command line says so without a traceback
+    proc = _smoke(_a_run_directory(tmp_path / "again", data_dir), data_dir, "--skip-eval", check=False)
+    assert proc.returncode != 0 and "error: --out" in proc.stderr and "--overwrite" in proc.stderr
+    assert "Traceback" not in proc.stderr
 
 
-def test_resume_refuses_every_changed_training_field_by_name(uninterrupted, data_dir, tmp_path):
-    from dipole_trl.checkpoint import CheckpointError
+def test_resume_refuses_every_changed_training_field_by_name(data_dir, tmp_path):
+    from dipole_trl.checkpoint import restore_training_state, save_checkpoint
     from dipole_trl.config import ConfigError
     from dipole_trl.run_config import check_resume, preset_config
     from dipole_trl.train import train
 
-    out = _copy_run(uninterrupted, tmp_path / "changed")
+    out = _a_run_directory(tmp_path / "changed", data_dir)
     changed = preset_config(
         "smoke", out=str(out), data_dir=str(data_dir), resume=True, skip_eval=True,
         lr=5e-4, batch_size=8, num_epochs=14,
     )  # fmt: skip
     with pytest.raises(ConfigError) as err:
-        train(changed)
+        train(changed)  # refused before any work
     said = str(err.value)
     assert "config.json holds a run started with other settings" in said
     for part in ("batch_size: 4 in the run, 8 now", "num_epochs: 2 in the run, 14 now",
                  "lr: 0.0001 in the run, 0.0005 now"):  # fmt: skip
         assert part in said, said
     # the checkpoint's own record is checked too (a run directory without config.json)
-    (out / "config.json").unlink()
-    with pytest.raises((ConfigError, CheckpointError), match=r"checkpoint .*step_00000010.pt holds a run"):
-        train(changed)
+    stored = json.loads((out / "config.json").read_text())
+    ckpt = save_checkpoint(tmp_path / "step.pt", {"policy": changed.policy.to_dict(), "config": stored})
+    with pytest.raises(ConfigError, match=r"checkpoint .*step.pt holds a run started .*lr: 0.0001"):
+        restore_training_state(
+            ckpt, config=changed.policy, policy=None, ema=None, optimizer=None, scheduler=None,
+            sampler=None, check_run=lambda s: check_resume(s, changed, f"checkpoint {ckpt}"),
+        )  # fmt: skip
     # where files live, speed and evaluation may change; nothing that moves a weight
-    stored = json.loads((uninterrupted / "config.json").read_text())
     check_resume(stored, preset_config("smoke", out="elsewhere", data_dir=str(data_dir),
                                        resume=True, eval_trials=7, prefetch=2), "config.json")  # fmt: skip
     with pytest.raises(ConfigError, match=r"policy.down_dims: \[16, 32, 64\] in the run"):
