@@ -176,7 +176,7 @@ class TrainConfig:
             "gen_workers",
         ):
             integer(name, 1)
-        for name in ("warmup_steps", "dart_steps", "num_videos"):
+        for name in ("warmup_steps", "dart_steps", "num_videos", "eval_baseline_trials"):
             integer(name, 0)
         integer("prefetch", -1)
         need(0 <= self.seed < 2**31, "seed", "0 <= seed < 2**31")
@@ -311,6 +311,7 @@ RESUMABLE_FIELDS: tuple[str, ...] = (
     "eval_masked",
     "eval_blind",
     "eval_untrained",
+    "eval_baseline_trials",
     "eval_raw",
     "num_videos",
     "skip_eval",
