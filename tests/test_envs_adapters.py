@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from torchrl.data import Composite
 
 from dipole_trl.envs import (
     EnvOptions,
@@ -126,3 +127,17 @@ def test_render_false_gives_proprio_only_and_no_point_cloud():
 def test_docstring_examples_run(module):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.failed == 0 and result.attempted > 0
+
+
+def test_the_env_reads_its_own_action_key_and_names_a_missing_action():
+    env = make_base_env("close_box", render=False, seed=0)
+    spec = env.action_spec.clone()
+    # an env whose action lives at a nested key (a multi-agent layout, say)
+    env.full_action_spec = Composite(agent=Composite(move=spec))
+    assert env.action_key == ("agent", "move")
+    td = env.reset()
+    td["agent", "move"] = spec.zero()
+    out = env.step(td)
+    assert out["next", "observation", "proprio"].shape == (9,)
+    with pytest.raises(KeyError, match=r"SimEnv.step: no action at .*'agent.*'move.*the env.*action key"):
+        env.step(env.reset())

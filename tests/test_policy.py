@@ -390,3 +390,78 @@ def test_proprio_noise_has_its_std_in_training_and_is_off_at_inference():
 def test_bad_proprio_noise_is_named(value):
     with pytest.raises(ConfigError, match="proprio_noise: got .*expected a finite number >= 0"):
         make_small_policy("pc_dp3", proprio_noise=value)
+
+
+# ------------------------------------------------------------------ TorchRL contracts
+def test_select_out_keys_keeps_only_the_chunk():
+    policy = make_small_policy().eval()
+    out = policy.select_out_keys(keys.ACTION_CHUNK_KEY)(make_obs((2,)))
+    assert out[keys.ACTION_CHUNK_KEY].shape == (2, 4, ACTION_DIM)
+    assert keys.ACTION_PRED_KEY not in out.keys()
+    assert policy.out_keys == [keys.ACTION_CHUNK_KEY]
+
+
+def test_deterministic_interaction_repeats_actions_and_the_default_samples():
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    policy = make_small_policy().eval()
+    obs = make_obs((2,))
+    with set_interaction_type(InteractionType.DETERMINISTIC):
+        a = policy(obs.clone())[keys.ACTION_PRED_KEY]
+        torch.randn(7)  # the global stream moves between the calls: no effect
+        b = policy(obs.clone())[keys.ACTION_PRED_KEY]
+    assert torch.equal(a, b)
+    c = policy(obs.clone())[keys.ACTION_PRED_KEY]  # default: a sample from fresh noise
+    d = policy(obs.clone())[keys.ACTION_PRED_KEY]
+    assert not torch.equal(c, d) and not torch.equal(a, c)
+    with set_interaction_type(InteractionType.RANDOM):  # what TorchRL's collectors set
+        e = policy(obs.clone())[keys.ACTION_PRED_KEY]
+    assert not torch.equal(a, e)
+
+
+def test_a_user_built_tensordict_sequential_serves_as_obs_encoder():
+    from tensordict.nn import TensorDictModule as Mod
+    from tensordict.nn import TensorDictSequential
+
+    from dipole_trl.policy import DiffusionPolicy
+
+    ref = make_small_policy()
+    enc = ref.obs_encoder
+    seq = TensorDictSequential(
+        Mod(enc.rgb_encoder, in_keys=[keys.RGB_KEY], out_keys=["z_rgb"]),
+        Mod(enc.point_encoder, in_keys=[keys.POINT_CLOUD_KEY], out_keys=["z_pc"]),
+        Mod(enc.dropout, in_keys=["z_rgb", "z_pc"], out_keys=["z_rgb", "z_pc"]),
+        Mod(enc.fusion, in_keys=["z_rgb", "z_pc"], out_keys=["z_vis"]),
+        Mod(enc.proprio_encoder, in_keys=[keys.PROPRIO_KEY], out_keys=["z_q"]),
+        Mod(lambda v, q: torch.cat([v, q], -1), in_keys=["z_vis", "z_q"], out_keys=["cond"]),
+        selected_out_keys=["cond"],
+    )
+    seq.step_dim = enc.step_dim  # the feature size the policy's U-Net is built for
+    policy = DiffusionPolicy(seq, ref.unet, ref.scheduler, ref.config)
+    obs = make_obs((2,))
+    ref.eval(), policy.eval()
+    torch.testing.assert_close(policy.encode(obs), ref.encode(obs), rtol=0, atol=0)
+    torch.manual_seed(3)
+    a = ref(obs.clone())[keys.ACTION_CHUNK_KEY]
+    torch.manual_seed(3)
+    b = policy(obs.clone())[keys.ACTION_CHUNK_KEY]
+    torch.testing.assert_close(a, b)
+    # and it trains: the gradient reaches the user's modules
+    DiffusionLoss(policy.train())(obs)["loss_diffusion"].backward()
+    assert all(p.grad is not None for p in enc.proprio_encoder.parameters())
+    assert all(p.grad is not None for p in enc.fusion.parameters())
+
+
+def test_an_obs_encoder_module_without_a_feature_size_is_refused_by_name():
+    from tensordict.nn import TensorDictModule as Mod
+
+    from dipole_trl.policy import DiffusionPolicy
+
+    ref = make_small_policy("pc_dp3")
+    bare = Mod(torch.nn.Identity(), in_keys=[keys.PROPRIO_KEY], out_keys=["cond"])
+    with pytest.raises(TypeError, match="declare its per-step feature size as an int attribute step_dim"):
+        DiffusionPolicy(bare, ref.unet, ref.scheduler, ref.config)
+    alien = Mod(torch.nn.Identity(), in_keys=[("observation", "tactile")], out_keys=["cond"])
+    alien.step_dim = 8
+    with pytest.raises(KeyError, match="tactile"):
+        DiffusionPolicy(alien, ref.unet, ref.scheduler, ref.config)

@@ -29,8 +29,8 @@ from collections.abc import Iterator, Mapping
 from typing import Any, Literal
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import InteractionType, TensorDictModuleBase, interaction_type
 from tensordict.utils import NestedKey
 
 from dipole_trl.config import MODEL_NAMES, ModelName, PolicyConfig
@@ -56,8 +56,12 @@ class DiffusionPolicy(TensorDictModuleBase):
 
     Reads the observation history (``[*B, To, ...]`` entries of :mod:`dipole_trl.keys`)
     and writes the de-normalized predicted chunk ``action_pred [*B, T, Da]`` and the
-    actions to execute ``action_chunk [*B, Ta, Da]``. Every call draws a real sample,
-    starting from Gaussian noise, whatever TorchRL's interaction type. Use
+    actions to execute ``action_chunk [*B, Ta, Da]`` (``policy.select_out_keys(...)``
+    keeps either). By default (and under TorchRL's ``RANDOM`` interaction type, which
+    collectors set) every call draws a real sample from Gaussian noise, as the paper
+    samples; under ``set_interaction_type(InteractionType.DETERMINISTIC)`` the noise
+    comes from a generator seeded with :attr:`deterministic_seed` at every call, so the
+    same observations give the same actions (TorchRL's evaluation convention). Use
     :func:`make_policy` (a model name) or :meth:`from_config` to build one; its
     :class:`~dipole_trl.config.PolicyConfig` is ``policy.config``.
 
@@ -67,16 +71,26 @@ class DiffusionPolicy(TensorDictModuleBase):
     :meth:`set_normalization`, :meth:`masked` and :meth:`set_sampler`.
 
     Args:
-        obs_encoder: observations -> global condition.
+        obs_encoder: observations -> global condition: an
+            :class:`~dipole_trl.modules.condition.ObservationEncoder`, or any
+            ``TensorDictModuleBase`` that declares its per-step feature size as an int
+            attribute ``step_dim``. Such a module reads normalized observations at the
+            config's keys (rgb float ``[*B, To, 3, H, W]`` in ``[-1, 1]``, points
+            ``[*B, To, N, 3]`` normalized, point colours in ``[-1, 1]``, depth in metres,
+            proprio ``[*B, To, Dp]`` normalized) and writes its first ``out_key``
+            ``[*B, To, step_dim]``; it cannot be :meth:`masked`.
         unet: the noise predictor.
         scheduler: the noise schedule.
         config: the policy's config; its window, observation layout, sampler and keys
             are read from it (and nowhere else).
     """
 
+    #: Seed of the initial (and DDPM) noise under ``InteractionType.DETERMINISTIC``.
+    deterministic_seed: int = 0
+
     def __init__(
         self,
-        obs_encoder: ObservationEncoder,
+        obs_encoder: ObservationEncoder | TensorDictModuleBase,
         unet: ConditionalUnet1D,
         scheduler: NoiseScheduler,
         config: PolicyConfig,
@@ -96,13 +110,33 @@ class DiffusionPolicy(TensorDictModuleBase):
         self.point_normalizer = MinMaxNormalizer(3)
         # Diffusion Policy's crop (random in train mode, centred in eval), before the encoder
         self.image_crop = ImageCrop(config.crop_size) if config.crop_size else None
-        if (obs_encoder.uses_rgb, obs_encoder.uses_points) != (config.uses_rgb, config.uses_points):
-            raise ValueError(
-                f"the encoders (rgb {obs_encoder.uses_rgb}, points {obs_encoder.uses_points}) "
-                f"are not those of the {config.model!r} config"
-            )
         self.in_keys = list(config.observation_keys)
         self.out_keys = [config.action_pred_key, config.action_chunk_key]
+        if isinstance(obs_encoder, ObservationEncoder):
+            uses = (obs_encoder.uses_rgb, obs_encoder.uses_points)
+            if uses != (config.uses_rgb, config.uses_points):
+                raise ValueError(
+                    f"the encoders (rgb {uses[0]}, points {uses[1]}) are not those of the "
+                    f"{config.model!r} config"
+                )
+        elif isinstance(obs_encoder, TensorDictModuleBase):
+            step_dim = getattr(obs_encoder, "step_dim", None)
+            if not isinstance(step_dim, int) or isinstance(step_dim, bool) or step_dim < 1:
+                raise TypeError(
+                    f"obs_encoder: a {type(obs_encoder).__name__} must declare its per-step "
+                    f"feature size as an int attribute step_dim >= 1; got {step_dim!r}"
+                )
+            unknown = [k for k in obs_encoder.in_keys if k not in self.in_keys]
+            if unknown:
+                raise KeyError(
+                    f"obs_encoder reads {unknown}, which the {config.model!r} config does not "
+                    f"observe; it observes {self.in_keys}"
+                )
+        else:
+            raise TypeError(
+                f"obs_encoder: got {type(obs_encoder).__name__}, expected an ObservationEncoder "
+                "or a TensorDictModuleBase with a step_dim attribute"
+            )
 
     @classmethod
     def from_config(cls, config: PolicyConfig) -> DiffusionPolicy:
@@ -155,6 +189,14 @@ class DiffusionPolicy(TensorDictModuleBase):
             >>> policy.masked_modality
             'none'
         """
+        if not isinstance(self.obs_encoder, ObservationEncoder):
+            if modality == "none":
+                yield self
+                return
+            raise ValueError(
+                f"masked: got {modality!r}, but the obs_encoder "
+                f"({type(self.obs_encoder).__name__}) has no masking; only ObservationEncoder masks"
+            )
         allowed = ["none"]
         if self.obs_encoder.uses_rgb:
             allowed.append("rgb")
@@ -176,7 +218,7 @@ class DiffusionPolicy(TensorDictModuleBase):
     @property
     def masked_modality(self) -> MaskedModality:
         """The modality masked now (``"none"`` outside a :meth:`masked` block)."""
-        return self.obs_encoder.masked_modality
+        return getattr(self.obs_encoder, "masked_modality", "none")
 
     # ------------------------------------------------------------ normalization
     def set_normalization(self, stats: Mapping[NestedKey, Mapping[str, torch.Tensor]]) -> None:
@@ -219,15 +261,19 @@ class DiffusionPolicy(TensorDictModuleBase):
     def global_cond_dim(self) -> int:
         return self.n_obs_steps * self.obs_encoder.step_dim
 
+    @property
+    def _reads(self) -> tuple[bool, bool, bool]:
+        """``(rgb, depth, points)``: what the config feeds the encoder (checked in ``__init__``)."""
+        return self.config.uses_rgb, self.config.uses_depth, self.config.uses_points
+
     def validate(self, tensordict: TensorDictBase) -> None:
         """Raises a ``KeyError`` / ``ValueError`` / ``TypeError`` naming the bad entry."""
         # The image side is checked (a conv net trained at one resolution runs silently
         # at another); the number of points is not: PointNet pools over any number.
         to, s = self.n_obs_steps, self.image_size
-        if self.obs_encoder.uses_rgb:
-            channels = (
-                3 if self.obs_encoder.uses_depth else self.obs_encoder.rgb_encoder.in_channels
-            )
+        uses_rgb, uses_depth, uses_points = self._reads
+        if uses_rgb:
+            channels = 3 if uses_depth else self.config.rgb_in_channels
             validate_entry(
                 tensordict,
                 self.rgb_key,
@@ -235,14 +281,14 @@ class DiffusionPolicy(TensorDictModuleBase):
                 trailing=(to, channels, s, s),
                 layout=f"[*B, To={to}, {channels}, H={s}, W={s}]",
             )
-        if self.obs_encoder.uses_depth:
+        if uses_depth:
             validate_entry(
                 tensordict,
                 self.depth_key,
                 trailing=(to, s, s),
                 layout=f"[*B, To={to}, H={s}, W={s}]",
             )
-        if self.obs_encoder.uses_points:
+        if uses_points:
             validate_entry(
                 tensordict,
                 self.point_cloud_key,
@@ -270,23 +316,24 @@ class DiffusionPolicy(TensorDictModuleBase):
             ``[*B, G]`` with ``G = n_obs_steps * per-step condition size``.
         """
         self.validate(tensordict)
-        rgb = points = depth = None
-        if self.obs_encoder.uses_rgb:
+        uses_rgb, uses_depth, uses_points = self._reads
+        rgb = points = depth = color = None
+        if uses_rgb:
             rgb = tensordict.get(self.rgb_key)
-        if self.obs_encoder.uses_depth:
+        if uses_depth:
             depth = tensordict.get(self.depth_key)  # metres; the encoder normalizes it
         if self.image_crop is not None:
             rgb, depth = self.image_crop(rgb, depth)  # uint8 frames and metres, one window
         if rgb is not None:
             # uint8 [0, 255] -> [-1, 1], Diffusion Policy's image normalization.
             rgb = rgb.to(torch.float32) * (2.0 / 255.0) - 1.0
-        if self.obs_encoder.uses_points:
+        if uses_points:
             points = tensordict.get(self.point_cloud_key).to(torch.float32)
-            if not getattr(self.obs_encoder.point_encoder, "metric_input", False):
+            point_encoder = getattr(self.obs_encoder, "point_encoder", None)
+            if not getattr(point_encoder, "metric_input", False):
                 points = self.point_normalizer.normalize(points)  # a voxel grid needs metres
             if self.uses_point_color:
                 color = tensordict.get(self.point_color_key).to(torch.float32) * 2.0 - 1.0
-                points = torch.cat([points, color], dim=-1)
         proprio = self.proprio_normalizer.normalize(
             tensordict.get(self.proprio_key).to(torch.float32)
         )
@@ -294,7 +341,33 @@ class DiffusionPolicy(TensorDictModuleBase):
             # train-time only: the hand's position no longer tells which demonstration
             # (hence which target) a window comes from (docs/policy.md)
             proprio = proprio + self.config.proprio_noise * torch.randn_like(proprio)
+        if not isinstance(self.obs_encoder, ObservationEncoder):
+            return self._encode_module(tensordict, proprio, rgb, points, color, depth)
+        if color is not None:
+            points = torch.cat([points, color], dim=-1)
         return self.obs_encoder(proprio, rgb=rgb, points=points, depth=depth)
+
+    def _encode_module(self, tensordict, proprio, rgb, points, color, depth) -> torch.Tensor:
+        """A TensorDict ``obs_encoder`` on the normalized observations: ``[*B, To * step_dim]``."""
+        entries = {self.proprio_key: proprio}
+        for key, value in (
+            (self.rgb_key, rgb),
+            (self.point_cloud_key, points),
+            (self.point_color_key, color),
+            (self.depth_key, depth),
+        ):
+            if value is not None:
+                entries[key] = value
+        td = TensorDict(entries, batch_size=tensordict.batch_size, device=tensordict.device)
+        key = self.obs_encoder.out_keys[0]
+        feature = self.obs_encoder(td).get(key)
+        expected = (*tensordict.batch_size, self.n_obs_steps, self.obs_encoder.step_dim)
+        if tuple(feature.shape) != expected:
+            raise ValueError(
+                f"obs_encoder wrote {key!r} with shape {list(feature.shape)}, expected "
+                f"[*B, To, step_dim] = {list(expected)}"
+            )
+        return feature.flatten(-2)
 
     def predict_noise(
         self, noisy_action: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor
@@ -402,12 +475,20 @@ class DiffusionPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
         cond = self.encode(tensordict).reshape(-1, self.global_cond_dim)
-        action = self.unnormalize_action(self.sample(cond)).reshape(
+        generator = None
+        if interaction_type() is InteractionType.DETERMINISTIC:
+            # TorchRL's evaluation convention: the same observations, the same actions
+            generator = torch.Generator(device=cond.device).manual_seed(self.deterministic_seed)
+        action = self.unnormalize_action(self.sample(cond, generator=generator)).reshape(
             *batch, self.horizon, self.action_dim
         )
         start = self.n_obs_steps - 1
-        tensordict.set(self.out_keys[0], action)
-        tensordict.set(self.out_keys[1], action[..., start : start + self.n_action_steps, :])
+        # by name, not by position in out_keys: select_out_keys may have dropped either
+        # (its hook filters what the caller sees)
+        tensordict.set(self.config.action_pred_key, action)
+        tensordict.set(
+            self.config.action_chunk_key, action[..., start : start + self.n_action_steps, :]
+        )
         return tensordict
 
 

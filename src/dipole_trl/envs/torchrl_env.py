@@ -149,7 +149,15 @@ class SimEnv(EnvBase):
         return TensorDict(out, batch_size=[], device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        success, truncated = self.step_state(tensordict.get("action").detach().cpu().numpy())
+        key = self.action_key  # the env's own (a spec may declare another, nested one)
+        action = tensordict.get(key, None)
+        if action is None:
+            present = sorted(str(k) for k in tensordict.keys(True, True))
+            raise KeyError(
+                f"{type(self).__name__}.step: no action at {key!r} (the env's action key); "
+                f"the input holds {present}"
+            )
+        success, truncated = self.step_state(action.detach().cpu().numpy())
         out = self.builder.tensordict_entries(self.sim.observe(), self.episode_index)
         out.update(self._flags(success, truncated))
         out["reward"] = torch.tensor([float(success)], dtype=torch.float32)
