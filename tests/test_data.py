@@ -485,3 +485,25 @@ def test_samples_and_stats_feed_the_policy_and_loss(tmp_path):
     out = loss_cls(policy)(rb.sample())
     assert torch.isfinite(out["loss_diffusion"])
     out["loss_diffusion"].backward()
+
+
+def test_stored_demonstrations_carry_trajectory_markers_for_a_stock_slice_sampler(tmp_path):
+    from torchrl.data import LazyMemmapStorage, SliceSampler, TensorDictReplayBuffer
+
+    root = _write(tmp_path / "ds")
+    storage = LazyMemmapStorage(200, scratch_dir=root / "storage", existsok=True)
+    storage.loads(root / "storage")
+    for sampler in (  # by episode ids (the default) and by done flags
+        SliceSampler(slice_len=4),
+        SliceSampler(slice_len=4, traj_key=None, end_key=("next", "done")),
+    ):
+        rb = TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=40)
+        batch = rb.sample().reshape(10, 4)
+        episode = batch["episode"]
+        step = batch["step_count"].squeeze(-1)
+        assert (episode == episode[:, :1]).all(), "a slice crosses an episode boundary"
+        assert (step.diff(dim=1) == 1).all()
+        # the rows are the episode's own: the action encodes (episode, step)
+        assert torch.equal(batch[ACTION_KEY][..., 0], 1000.0 * episode + step)
+    meta = read_metadata(root)
+    assert {"episode", "next.done", "step_count"} <= set(meta["keys"])

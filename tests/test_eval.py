@@ -20,6 +20,7 @@ from dipole_trl.evaluation import (
     evaluate,
     history_key,
     make_eval_env,
+    make_policy_env,
     mean_action_sequence,
     plot_success,
     results_table,
@@ -159,6 +160,57 @@ def test_history_pads_at_reset_and_shifts_with_staggered_resets():
     # a new episode really started: its first frame differs from the last one before it
     i, t = 0, first_done[0] + 1
     assert not torch.equal(rollout[PROPRIO_KEY][i, t], rollout[PROPRIO_KEY][i, t - 1])
+
+
+def test_in_place_catframes_holds_through_staggered_resets():
+    # TorchRL's CatFrames writing the history at the observation's own key, on a batch
+    # whose sub-envs reset at different steps, gives at every step what the history
+    # layer ("history", name) gives beside the current frame
+    common = dict(
+        num_envs=2, n_obs_steps=3, image_size=IMAGE, num_points=POINTS, seed=4, expert=True
+    )
+    actor = TensorDictModule(lambda a: a.clone(), in_keys=["expert_action"], out_keys=["action"])
+    rollouts = {}
+    for in_place in (False, True):
+        env = make_eval_env("close_box", history_in_place=in_place, **common)
+        try:
+            rollouts[in_place] = env.rollout(45, actor, break_when_any_done=False)
+        finally:
+            env.close()
+    layered, in_place = rollouts[False], rollouts[True]
+    done = layered["next", "done"].squeeze(-1)
+    first_done = [int(done[i].nonzero()[0]) for i in range(2)]
+    assert first_done[0] != first_done[1], "the test needs sub-envs that reset at different steps"
+    assert torch.equal(in_place["next", "done"], layered["next", "done"])
+    for key in (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY):
+        assert in_place[key].shape == layered[history_key(key)].shape == (2, 45, 3, *layered[key].shape[2:])
+        assert torch.equal(in_place[key], layered[history_key(key)]), key
+        assert torch.equal(in_place["next", key], layered["next", history_key(key)]), key
+
+
+def test_readme_multistep_actor_wrapper_line_runs_on_a_policy_env():
+    from torchrl.modules import MultiStepActorWrapper
+
+    from dipole_trl.keys import ACTION_CHUNK_KEY
+
+    policy = make_policy(
+        "dipole", action_dim=9, proprio_dim=9, image_size=IMAGE, num_points=POINTS,
+        n_obs_steps=TO, down_dims=(16, 32, 64), num_inference_steps=2,
+    ).eval()
+    env = make_policy_env("close_box", policy, num_envs=2)
+    try:
+        # the README's line, as printed
+        actor = MultiStepActorWrapper(policy, n_steps=policy.n_action_steps)
+        rollout = env.rollout(2 * TA, actor)
+    finally:
+        env.close()
+    assert rollout["action"].shape == (2, 2 * TA, 9)
+    assert rollout[RGB_KEY].shape == (2, 2 * TA, TO, 3, IMAGE, IMAGE)
+    # one policy call per chunk: the Ta actions of a chunk are executed in order
+    for start in (0, TA):
+        chunk = rollout[ACTION_CHUNK_KEY][:, start]
+        assert torch.equal(rollout["action"][:, start : start + TA], chunk)
+    assert not torch.equal(rollout[ACTION_CHUNK_KEY][:, 0], rollout[ACTION_CHUNK_KEY][:, TA])
 
 
 def test_history_reader_maps_keys_and_passes_others():

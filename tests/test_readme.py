@@ -35,3 +35,13 @@ def test_the_readme_names_the_recipes_true_default_preset():
     assert (cfg.policy.image_size, cfg.policy.n_obs_steps, cfg.batch_size) == (64, 1, 32)
     main = re.search(r"## Install and run the main job\n\n.*?```bash\n(.*?)\n```", README, re.S)
     assert "--preset" not in main.group(1)
+
+
+def test_the_readme_multistep_actor_wrapper_block_runs_as_printed():
+    blocks = re.findall(r"```python\n(.*?)```", README, re.S)
+    code = next(b for b in blocks if "MultiStepActorWrapper(policy, n_steps=policy.n_action_steps)" in b)
+    namespace = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    rollout = namespace["rollout"]
+    assert rollout["action"].shape == (2, 8, 9)
+    assert (rollout["action"][:, :4] == rollout["action_chunk"][:, 0]).all()

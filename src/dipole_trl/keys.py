@@ -40,6 +40,9 @@ What a policy writes::
 In an environment the per-step entries have no ``To`` dimension (``"rgb"`` is
 ``[*B, 3, H, W]``, ``"action"`` is ``[*B, Da]``); history stacking adds it. The evaluation
 env and DART data add ``"step_count"`` int64 ``[*B, 1]`` (TorchRL's ``StepCounter``).
+A stored demonstration step also carries TorchRL's trajectory markers, ``"episode"``
+int64 ``[L]`` and ``("next", "done")`` bool ``[L, 1]``, so that a stock ``SliceSampler``
+finds the episodes of a dataset's storage by itself.
 
 Examples:
     >>> import torch
@@ -72,6 +75,8 @@ __all__ = [
     "ACTION_PRED_KEY",
     "ACTION_CHUNK_KEY",
     "STEP_COUNT_KEY",
+    "EPISODE_KEY",
+    "NEXT_DONE_KEY",
     "validate_entry",
 ]
 
@@ -91,6 +96,12 @@ ACTION_CHUNK_KEY = "action_chunk"
 
 #: Steps since the episode's reset, int64 ``[*B, 1]`` (TorchRL's ``StepCounter``).
 STEP_COUNT_KEY = "step_count"
+#: Trajectory markers of a stored demonstration step, what TorchRL's ``SliceSampler``
+#: reads by default: the dataset's episode index, int64 ``[L]``, and True on an
+#: episode's last step, bool ``[L, 1]`` (``DemonstrationWriter`` writes both and
+#: ``STEP_COUNT_KEY``).
+EPISODE_KEY = "episode"
+NEXT_DONE_KEY = ("next", "done")
 
 
 def validate_entry(

@@ -17,7 +17,9 @@ A demonstration dataset is a directory::
       "storage": "storage",                    sub-directory of the memmap storage
       "keys": {"observation.rgb": {"key": ["observation", "rgb"],
                                     "shape": [3, 96, 96], "dtype": "uint8"}, ...},
-                                               per-step shape (no time dim)
+                                               per-step shape (no time dim); with the
+                                               trajectory markers "episode", "next.done",
+                                               "step_count" (TorchRL's SliceSampler reads them)
       "num_episodes": 10, "num_steps": 1234,
       "episode_lengths": [...], "episode_ends": [...],   cumulative, as Diffusion Policy's zarr
       "episodes": [{"length": 120, "camera": {"intrinsics": 3x3, "extrinsics": 4x4},

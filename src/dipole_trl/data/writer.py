@@ -2,7 +2,9 @@
 
 Protocol of :meth:`DemonstrationWriter.add_episode` (``metadata.py`` draws the layout):
 
-1. the episode is checked against the dataset's key schema (set by the first episode);
+1. the episode is checked against the dataset's key schema (set by the first episode)
+   and given TorchRL's trajectory markers (``"episode"``, ``("next", "done")``,
+   ``"step_count"``), so that a stock ``SliceSampler`` reads the storage as is;
 2. its steps are written to the memmap files at rows ``num_steps .. num_steps + L``;
 3. TorchRL's ``storage_metadata.json`` is refreshed (``LazyMemmapStorage.dumps``);
 4. ``metadata.json`` gains the episode and is replaced atomically: the commit point.
@@ -44,11 +46,14 @@ from dipole_trl.data.metadata import (
 )
 from dipole_trl.keys import (
     ACTION_KEY,
+    EPISODE_KEY,
     EXTRINSICS_KEY,
     INTRINSICS_KEY,
+    NEXT_DONE_KEY,
     POINT_CLOUD_KEY,
     PROPRIO_KEY,
     RGB_KEY,
+    STEP_COUNT_KEY,
 )
 
 __all__ = ["DemonstrationWriter", "DEFAULT_CAPACITY", "DEFAULT_STATS_KEYS", "open_storage"]
@@ -80,6 +85,23 @@ def open_storage(root: Path, meta: Mapping[str, Any]) -> LazyMemmapStorage:
 
 def _leaves(td: TensorDictBase) -> dict[NestedKey, torch.Tensor]:
     return {k: td.get(k) for k in td.keys(include_nested=True, leaves_only=True)}
+
+
+def _with_markers(
+    leaves: dict[NestedKey, torch.Tensor], index: int, length: int
+) -> dict[NestedKey, torch.Tensor]:
+    """TorchRL's trajectory markers of episode ``index``: what a stock ``SliceSampler`` reads.
+
+    ``"episode"`` int64 ``[L]`` (the dataset's index; a caller's value is replaced),
+    ``("next", "done")`` bool ``[L, 1]`` (True on the last step) and ``"step_count"``
+    int64 ``[L, 1]`` (``0 .. L-1``, unless the episode brings its own, as DART data does).
+    """
+    done = torch.zeros(length, 1, dtype=torch.bool)
+    done[-1] = True
+    out = {**leaves, EPISODE_KEY: torch.full((length,), index, dtype=torch.int64)}
+    out[NEXT_DONE_KEY] = done
+    out.setdefault(STEP_COUNT_KEY, torch.arange(length, dtype=torch.int64).unsqueeze(-1))
+    return out
 
 
 class DemonstrationWriter:
@@ -218,6 +240,10 @@ class DemonstrationWriter:
             episode = episode.exclude("next")
         leaves = _leaves(episode)
         length = episode.batch_size[0]
+        schema = self._meta["keys"]
+        # datasets written before the markers existed keep their schema
+        if not schema or key_name(NEXT_DONE_KEY) in schema:
+            leaves = _with_markers(leaves, index, length)
         if ACTION_KEY not in leaves:
             raise KeyError(
                 f"{where}: missing key {ACTION_KEY!r}; the episode holds {sorted(map(str, leaves))}"
@@ -243,7 +269,6 @@ class DemonstrationWriter:
                     raise ValueError(
                         f"{where}: key {key!r} is not finite at step {int(bad.nonzero()[0])} (NaN or inf)"
                     )
-        schema = self._meta["keys"]
         if schema:
             names = {key_name(k) for k in leaves}
             if names != set(schema):

@@ -7,7 +7,8 @@
 * :func:`make_eval_env` (``env.py``) -- ``K`` envs playing disjoint episodes of one
   seeded stream, with ``InitTracker``, ``StepCounter`` and the observation history
   ``("history", name)`` ``[K, To, ...]``; :class:`HistoryReader` maps it to a policy's
-  ``in_keys``.
+  ``in_keys``. :func:`make_policy_env` writes the history in place at the keys a policy
+  reads, for TorchRL's actor wrappers (``MultiStepActorWrapper``) as they are.
 * :func:`evaluate` (``rollout.py``) -- success rate over exactly ``num_trials`` episodes,
   the batch stepped in lockstep chunks (one policy call for the whole batch at each chunk
   boundary, finished sub-envs parked until it); masking; videos.
@@ -38,6 +39,7 @@ from dipole_trl.evaluation.env import (
     HistoryReader,
     history_key,
     make_eval_env,
+    make_policy_env,
 )
 from dipole_trl.evaluation.report import plot_success, results_table
 from dipole_trl.evaluation.rollout import MaskedModality, evaluate
@@ -69,6 +71,7 @@ __all__ = [
     "history_key",
     "make_cells",
     "make_eval_env",
+    "make_policy_env",
     "mean_action_sequence",
     "plot_success",
     "read_results",

@@ -11,10 +11,12 @@ observation the policy reads, TorchRL's ``CatFrames`` keeps the last ``To`` fram
     history slot 1    o0     o0     o1     o2
     history slot 2    o0     o1     o2     o3    = ("observation", name), the current frame
 
-Why a new key: ``CatFrames`` writing the history in place (out key = in key) crashes on
-a batched env whose sub-envs reset at different steps. :class:`HistoryReader` is the
-thin key mapping that hands a policy its ``in_keys`` (``("observation", name)``
-``[*B, To, ...]``) from those entries.
+The history sits beside the current frame (which the video writer reads);
+:class:`HistoryReader` is the thin key mapping that hands a policy its ``in_keys``
+(``("observation", name)`` ``[*B, To, ...]``) from those entries. ``CatFrames`` writing
+in place (out key = in key) also holds through staggered resets (``tests/test_eval.py``):
+:func:`make_policy_env` writes the history at the policy's own keys, for TorchRL's actor
+wrappers as they are.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ __all__ = [
     "HistoryReader",
     "history_key",
     "make_eval_env",
+    "make_policy_env",
 ]
 
 #: Evaluation streams start here: a run seeded with ``s`` (``0 <= s < 2**31``) trains on
@@ -146,12 +149,19 @@ def _make_sub_env(
     return env
 
 
-def _history_transforms(env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: int) -> list:
-    """UnsqueezeTransform + CatFrames per key: ``[*B, ...]`` -> ``("history", name) [*B, To, ...]``."""
+def _history_transforms(
+    env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: int, in_place: bool = False
+) -> list:
+    """UnsqueezeTransform + CatFrames per key: ``[*B, ...]`` -> ``("history", name) [*B, To, ...]``
+    (``in_place``: -> the key itself, ``[*B, To, ...]``)."""
     spec = env.observation_spec
     out, staged = [], []
     for key in keys:
         dim = -(spec[key].ndim - env.batch_dims + 1)  # stack before the frame's own dims
+        if in_place:
+            out.append(UnsqueezeTransform(dim, in_keys=[key], out_keys=[key]))
+            out.append(CatFrames(n_obs_steps, dim=dim, in_keys=[key], padding="same"))
+            continue
         frame = (_STAGING_KEY, *history_key(key)[1:])
         staged.append(frame)
         out.append(UnsqueezeTransform(dim, in_keys=[key], out_keys=[frame]))
@@ -183,6 +193,7 @@ def make_eval_env(
     expert: bool = False,
     end_on_success: bool = True,
     device: str | torch.device = "cpu",
+    history_in_place: bool = False,
 ) -> TransformedEnv:
     """A batch of ``num_envs`` benchmark envs playing disjoint episodes, with observation history.
 
@@ -226,6 +237,10 @@ def make_eval_env(
             batch in lockstep either way (sub-envs that finish inside a chunk wait for
             its end to reset).
         device: torch device of the envs.
+        history_in_place: write each history at its own key (``("observation", "rgb")``
+            ``[K, To, 3, H, W]``, no current-frame entry), what a policy reads directly
+            (:func:`make_policy_env`); ``False`` (default): at ``history_key(key)``,
+            beside the current frame.
 
     Examples:
         >>> env = make_eval_env("close_box", num_envs=2, n_obs_steps=2, image_size=32,
@@ -271,8 +286,67 @@ def make_eval_env(
                 f"history_keys {missing} are not observations of the env; it has {present}"
             )
     transforms = [InitTracker(), StepCounter(max_steps)]
-    transforms += _history_transforms(batched, list(history_keys), n_obs_steps)
+    transforms += _history_transforms(
+        batched, list(history_keys), n_obs_steps, in_place=history_in_place
+    )
     return TransformedEnv(batched, Compose(*transforms))
+
+
+def make_policy_env(
+    task: str,
+    policy: TensorDictModuleBase,
+    level: str = "L0",
+    split: str = "iid",
+    *,
+    num_envs: int = 1,
+    seed: int = EVAL_SEED,
+    **kwargs,
+) -> TransformedEnv:
+    """A benchmark env whose observations a policy reads as they are: ``[K, To, ...]`` at its keys.
+
+    :func:`make_eval_env` at the policy's observation layout (``image_size``,
+    ``num_points``) with its observation history (``To = n_obs_steps``) written in place
+    by TorchRL's ``CatFrames`` at the keys the policy reads, and an
+    :class:`~torchrl.envs.InitTracker`: a TorchRL actor wrapper runs on it as is,
+    ``MultiStepActorWrapper(policy, n_steps=policy.n_action_steps)`` included. Sub-envs
+    that reset at different steps keep their own histories (``tests/test_eval.py``).
+
+    Args:
+        task: as in :func:`dipole_trl.envs.make_env`.
+        policy: a :class:`~dipole_trl.policy.DiffusionPolicy` (anything with a
+            ``config`` :class:`~dipole_trl.config.PolicyConfig` and ``in_keys``).
+        level, split: as in :func:`dipole_trl.envs.make_env`.
+
+    Keyword Args:
+        num_envs: ``K`` sub-envs (a batched env even at 1: the actor wrapper needs a batch).
+        seed: the episode stream (default :data:`EVAL_SEED`).
+        **kwargs: other keywords of :func:`make_eval_env` (``max_steps``, ``variant``, ...).
+
+    Examples:
+        >>> from torchrl.modules import MultiStepActorWrapper
+        >>> from dipole_trl import make_policy
+        >>> policy = make_policy("pc_dp3", action_dim=9, proprio_dim=9, num_points=64,
+        ...                      image_size=32, down_dims=(16, 32, 64), num_inference_steps=2)
+        >>> env = make_policy_env("close_box", policy)
+        >>> actor = MultiStepActorWrapper(policy.eval(), n_steps=policy.n_action_steps)
+        >>> env.rollout(6, actor)["action"].shape
+        torch.Size([1, 6, 9])
+    """
+    config = policy.config
+    observed = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == OBS_KEY]
+    return make_eval_env(
+        task,
+        level,
+        split,
+        num_envs=num_envs,
+        n_obs_steps=config.n_obs_steps,
+        image_size=config.image_size,
+        num_points=config.num_points,
+        seed=seed,
+        history_keys=observed,
+        history_in_place=True,
+        **kwargs,
+    )
 
 
 class HistoryReader(TensorDictModuleBase):
