@@ -3,8 +3,9 @@
 The dataclass defaults *are* the paper's Table S1 (the only place it is written down).
 Each name of :func:`~dipole_trl.policy.make_policy` is a function of the config,
 :meth:`PolicyConfig.for_model`; options that depend on the model default to ``None``,
-which ``__post_init__`` resolves to that model's value, and an option the model pins or
-does not have is refused by name::
+which ``__post_init__`` resolves to that model's value (its entry in the model registry,
+:mod:`dipole_trl.models`, the one place a model is described), and an option the model
+pins or does not have is refused by name::
 
     PolicyConfig.for_model("pc_dp3")                       point_feature_dim 64, no dropout
     PolicyConfig.for_model("dipole_no_dropout", dropout_p=0.5)   ValueError: dropout_p ...
@@ -46,24 +47,14 @@ from dipole_trl.keys import (
     PROPRIO_KEY,
     RGB_KEY,
 )
+from dipole_trl.models import BUILTIN_MODEL_NAMES, MODEL_FIELDS, ModelSpec, model_spec
 
 __all__ = ["DataWindow", "ModelName", "MODEL_NAMES", "PolicyConfig", "ConfigError"]
 
-ModelName = Literal[
-    "dipole",
-    "rgb_resnet18",
-    "pc_dp3",
-    "dipole_no_dropout",
-    "dipole_no_residual",
-    "dipole_concat",
-    "dipole_early_fusion",
-    # the paper's other baselines (encoders built in modules/baselines.py)
-    "rgbd_resnet18",
-    "rgbd_vit",
-    "rgbd_multimae",
-    "pc_ponderv2",
-]
-MODEL_NAMES: tuple[str, ...] = get_args(ModelName)
+#: A ``make_policy`` name: one of :func:`dipole_trl.models.model_names` (the built-in
+#: ones are :data:`MODEL_NAMES`; :func:`dipole_trl.models.register_model` adds more).
+ModelName = str
+MODEL_NAMES: tuple[str, ...] = BUILTIN_MODEL_NAMES
 SamplerName = Literal["ddpm", "ddim"]
 Granularity = Literal["step", "sample"]
 ViTConfig = Literal["base", "cpu"]
@@ -81,33 +72,6 @@ class DataWindow(NamedTuple):
     horizon: int
     n_action_steps: int
 
-
-# What each model is made of. ``rgb``/``points``: the encoders it has; ``fusion``: how
-# the two features meet (None: one modality only, or early fusion at the input).
-_MODELS: dict[str, dict[str, Any]] = {
-    "dipole": dict(rgb=True, points=True, fusion="cross_attention", residual=True),
-    "dipole_no_dropout": dict(rgb=True, points=True, fusion="cross_attention", residual=True),
-    "dipole_no_residual": dict(rgb=True, points=True, fusion="cross_attention", residual=False),
-    "dipole_concat": dict(rgb=True, points=True, fusion="concat", residual=False),
-    "dipole_early_fusion": dict(rgb=False, points=True, fusion=None, residual=False),
-    "rgb_resnet18": dict(rgb=True, points=False, fusion=None, residual=False),
-    "pc_dp3": dict(rgb=False, points=True, fusion=None, residual=False),
-    # ``depth``: the image is RGB-D (metric depth as a 4th channel); ``encoder``: the
-    # baseline's own encoder (modules/baselines.py) instead of ResNet-18 / PointNet
-    "rgbd_resnet18": dict(
-        rgb=True, points=False, fusion=None, residual=False, depth=True, encoder="resnet18"
-    ),
-    "rgbd_vit": dict(
-        rgb=True, points=False, fusion=None, residual=False, depth=True, encoder="vit"
-    ),
-    "rgbd_multimae": dict(
-        rgb=True, points=False, fusion=None, residual=False, depth=True, encoder="multimae"
-    ),
-    "pc_ponderv2": dict(rgb=False, points=True, fusion=None, residual=False, encoder="spunet"),
-}
-# Table S1 values of the model-dependent fields, where the model has them.
-_POINT_FEATURE_DIM = {"pc_dp3": 64}  # DP3's 64-d feature; DIPOLE's encoder gives 128
-_DEFAULT_POINT_FEATURE_DIM = 128
 
 
 @dataclass(frozen=True)
@@ -203,39 +167,39 @@ class PolicyConfig:
 
     # ------------------------------------------------------------------ derived
     @property
+    def spec(self) -> ModelSpec:
+        """The model's registry entry (:mod:`dipole_trl.models`)."""
+        return model_spec(self.model)
+
+    @property
     def uses_rgb(self) -> bool:
         """The model has an RGB encoder."""
-        return _MODELS[self.model]["rgb"]
+        return self.spec.rgb
 
     @property
     def uses_points(self) -> bool:
         """The model has a point-cloud encoder."""
-        return _MODELS[self.model]["points"]
+        return self.spec.points
 
     @property
     def uses_depth(self) -> bool:
         """The image is RGB-D: the depth map joins it as a fourth channel."""
-        return _MODELS[self.model].get("depth", False)
-
-    @property
-    def baseline_encoder(self) -> str | None:
-        """The baseline encoder of ``modules/baselines.py`` the model uses, if any."""
-        return _MODELS[self.model].get("encoder")
+        return self.spec.depth
 
     @property
     def uses_point_color(self) -> bool:
         """The point encoder reads ``[x, y, z, r, g, b]`` (early fusion)."""
-        return self.model == "dipole_early_fusion"
+        return self.spec.point_color
 
     @property
     def fusion(self) -> str | None:
         """``"cross_attention"``, ``"concat"`` or ``None`` (one feature only)."""
-        return _MODELS[self.model]["fusion"]
+        return self.spec.fusion
 
     @property
     def fusion_residual(self) -> bool:
         """The residual around the cross-attention (off in ``dipole_no_residual``)."""
-        return _MODELS[self.model]["residual"]
+        return self.spec.residual
 
     @property
     def observation_keys(self) -> tuple:
@@ -262,8 +226,10 @@ class PolicyConfig:
         Raises:
             ConfigError: an unknown model or field, or a value the model cannot take.
         """
-        if model not in MODEL_NAMES:
-            raise ConfigError(f"model: got {model!r}, expected one of {list(MODEL_NAMES)}")
+        try:
+            model_spec(model)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
         names = {f.name for f in fields(cls)} - {"model"}
         unknown = sorted(set(overrides) - names)
         if unknown:
@@ -316,9 +282,10 @@ class PolicyConfig:
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
-        spec = _MODELS.get(self.model)
-        if spec is None:
-            raise ConfigError(f"model: got {self.model!r}, expected one of {list(MODEL_NAMES)}")
+        try:
+            spec = model_spec(self.model)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         for name in (
             "rgb_key",
@@ -334,42 +301,24 @@ class PolicyConfig:
             if isinstance(value, list):
                 set_(name, tuple(value))
 
-        def resolve(name: str, applies: bool, default: Any, pinned: bool = False) -> None:
+        # the model-dependent fields, resolved here once from the model's registry entry
+        for name in MODEL_FIELDS:
             value = getattr(self, name)
-            if not applies:
-                if value is not None:
+            if name in spec.fixed:
+                if value is not None and value != spec.fixed[name]:
                     raise ConfigError(
-                        f"{name}: got {value!r}, but the {self.model!r} model has no such option "
-                        "(leave it unset)"
+                        f"{name}: got {value!r}, but the {self.model!r} model fixes it at "
+                        f"{spec.fixed[name]!r}"
                     )
-                return
-            if value is None:
-                set_(name, default)
-            elif pinned and value != default:
+                set_(name, spec.fixed[name])
+            elif name in spec.defaults:
+                if value is None:
+                    set_(name, spec.defaults[name])
+            elif value is not None:
                 raise ConfigError(
-                    f"{name}: got {value!r}, but the {self.model!r} model fixes it at {default!r}"
+                    f"{name}: got {value!r}, but the {self.model!r} model has no such option "
+                    "(leave it unset)"
                 )
-
-        dropout = spec["rgb"] and spec["points"]
-        no_dropout = self.model == "dipole_no_dropout"
-        baseline = spec.get("encoder")
-        resolve("rgb_in_channels", spec["rgb"] and not spec.get("depth", False), 3)
-        resolve("crop_size", spec["rgb"], 0)
-        resolve("max_depth", spec.get("depth", False), 3.0)
-        resolve("vit_config", baseline in ("vit", "multimae"), "base")
-        resolve("spunet_config", baseline == "spunet", "ponderv2")
-        resolve("voxel_size", baseline == "spunet", 0.005)
-        resolve(
-            "point_feature_dim",
-            spec["points"],
-            _POINT_FEATURE_DIM.get(self.model, _DEFAULT_POINT_FEATURE_DIM),
-        )
-        resolve("dropout_p", dropout, 0.0 if no_dropout else 0.2, pinned=no_dropout)
-        resolve("dropout_granularity", dropout and not no_dropout, "step")
-        resolve("dropout_keep_one", dropout and not no_dropout, False)
-        attention = spec["fusion"] == "cross_attention"
-        resolve("fusion_dim", attention, 256)
-        resolve("num_heads", attention, 8)
         self._check_values()
 
     def _check_values(self) -> None:
@@ -414,8 +363,7 @@ class PolicyConfig:
             "proprio_noise",
             "a finite number >= 0 (0: no noise)",
         )
-        spec = _MODELS.get(self.model, {})
-        if self.crop_size and spec.get("rgb") and spec.get("encoder", "resnet18") == "resnet18":
+        if self.crop_size and self.spec.rgb and self.spec.image_encoder == "resnet18":
             need(  # the ResNet-18's five stride-2 stages need 32 px
                 self.crop_size >= 32,
                 "crop_size",

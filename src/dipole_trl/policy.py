@@ -35,12 +35,9 @@ from tensordict.utils import NestedKey
 
 from dipole_trl.config import MODEL_NAMES, ModelName, PolicyConfig
 from dipole_trl.keys import ACTION_KEY, validate_entry
-from dipole_trl.modules.baselines import build_observation_encoder
 from dipole_trl.modules.condition import MaskedModality, ObservationEncoder
 from dipole_trl.modules.crop import ImageCrop
 from dipole_trl.modules.diffusion import NoiseScheduler, SamplerName
-from dipole_trl.modules.encoders import PointNetEncoder, ProprioEncoder, ResNet18Encoder
-from dipole_trl.modules.fusion import ConcatFusion, ModalityDropout, SharedLatentCrossAttention
 from dipole_trl.modules.normalizer import MinMaxNormalizer
 from dipole_trl.modules.unet1d import ConditionalUnet1D
 
@@ -526,8 +523,10 @@ def make_policy(
                               weights are loaded
     ========================  =========================================================
 
-    The last four encoders are built by
+    Each name is one entry of the model registry (:mod:`dipole_trl.models`), which says
+    what it is made of and builds its observation encoder; the last four call
     :func:`dipole_trl.modules.baselines.build_observation_encoder`.
+    :func:`dipole_trl.models.register_model` adds a name.
 
     Every variant shares the proprio MLP and the diffusion head. The per-step condition
     is ``fusion (256) + proprio (64) = 320`` for DIPOLE, so the paper's global condition
@@ -565,50 +564,8 @@ def make_policy(
 
 
 def _build(cfg: PolicyConfig) -> DiffusionPolicy:
-    if cfg.baseline_encoder is not None:
-        obs_encoder = build_observation_encoder(
-            cfg.model,
-            proprio_dim=cfg.proprio_dim,
-            image_size=cfg.crop_size or cfg.image_size,  # what the encoder sees
-            proprio_feature_dim=cfg.proprio_feature_dim,
-            max_depth=cfg.max_depth or 3.0,
-            vit_config=cfg.vit_config or "base",
-            spunet_config=cfg.spunet_config or "ponderv2",
-            voxel_size=cfg.voxel_size or 0.005,
-            point_feature_dim=cfg.point_feature_dim or 128,
-        )
-        return _assemble(cfg, obs_encoder)
-    rgb_encoder = point_encoder = dropout = fusion = None
-    if cfg.uses_rgb:
-        rgb_encoder = ResNet18Encoder(in_channels=cfg.rgb_in_channels)
-    if cfg.uses_points:
-        in_channels = 6 if cfg.uses_point_color else 3
-        point_encoder = PointNetEncoder(in_channels=in_channels, out_dim=cfg.point_feature_dim)
-    if cfg.fusion is not None:
-        # dipole_no_dropout keeps the (inert, p = 0) module so that its weights line up
-        dropout = ModalityDropout(
-            cfg.dropout_p,
-            granularity=cfg.dropout_granularity or "step",
-            keep_one=bool(cfg.dropout_keep_one),
-        )
-        if cfg.fusion == "concat":
-            fusion = ConcatFusion(rgb_encoder.out_dim, cfg.point_feature_dim)
-        else:
-            fusion = SharedLatentCrossAttention(
-                rgb_encoder.out_dim,
-                cfg.point_feature_dim,
-                cfg.fusion_dim,
-                cfg.num_heads,
-                residual=cfg.fusion_residual,
-            )
-    obs_encoder = ObservationEncoder(
-        ProprioEncoder(cfg.proprio_dim, cfg.proprio_feature_dim),
-        rgb_encoder=rgb_encoder,
-        point_encoder=point_encoder,
-        dropout=dropout,
-        fusion=fusion,
-    )
-    return _assemble(cfg, obs_encoder)
+    """The model's registry entry builds the observation encoder; the head is shared."""
+    return _assemble(cfg, cfg.spec.build_encoder(cfg))
 
 
 def _assemble(cfg: PolicyConfig, obs_encoder: ObservationEncoder) -> DiffusionPolicy:

@@ -16,6 +16,8 @@ names (``AlphabetSoup`` -> ``pick_soup``, ``Butter`` -> ``pick_butter``,
 
 from __future__ import annotations
 
+from dipole_trl.models import BUILTIN_MODEL_NAMES, model_spec
+
 __all__ = [
     "PAPER_MODEL_NAMES",
     "PAPER_TASK_NAMES",
@@ -27,20 +29,8 @@ __all__ = [
     "DP3_METAWORLD",
 ]
 
-#: the paper's column names
-PAPER_MODEL_NAMES = {
-    "dipole": "DIPOLE",
-    "rgb_resnet18": "RGB_resnet18",
-    "rgbd_resnet18": "RGBD_resnet18",
-    "rgbd_vit": "RGBD_ViT",
-    "rgbd_multimae": "RGBD_MultiMAE",
-    "pc_dp3": "PointCloud_DP3",
-    "pc_ponderv2": "PointCloud_PonderV2",
-    "dipole_no_residual": "w/o Residual",
-    "dipole_no_dropout": "w/o Dropout",
-    "dipole_concat": "attention -> concat",
-    "dipole_early_fusion": "attention -> early fusion",
-}
+#: the paper's column names (each model's ``display_name`` in :mod:`dipole_trl.models`)
+PAPER_MODEL_NAMES = {name: model_spec(name).display_name for name in BUILTIN_MODEL_NAMES}
 
 #: the paper's task names
 PAPER_TASK_NAMES = {

@@ -61,7 +61,6 @@ from dipole_trl.experiments.paper import (
     PAPER_CROSS_TASK,
     PAPER_DISPERSION,
     PAPER_EMERGENCE,
-    PAPER_MODEL_NAMES,
 )
 from dipole_trl.experiments.results import (
     RESULTS_FORMAT,
@@ -73,6 +72,7 @@ from dipole_trl.experiments.results import (
     check_consistent,
     load_results,
 )
+from dipole_trl.models import model_names, model_spec
 
 __all__ = [
     "RESULTS_FORMAT",
@@ -94,19 +94,6 @@ __all__ = [
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
-MODEL_ORDER = (
-    "dipole",
-    "rgb_resnet18",
-    "rgbd_resnet18",
-    "rgbd_vit",
-    "rgbd_multimae",
-    "pc_dp3",
-    "pc_ponderv2",
-    "dipole_no_residual",
-    "dipole_no_dropout",
-    "dipole_concat",
-    "dipole_early_fusion",
-)
 TASK_ORDER = ("close_box", "stack_cube", "pick_soup", "pick_butter", "pick_juice", "pick_tomato")
 ABLATION_ROWS = (
     "dipole",
@@ -204,6 +191,11 @@ def _blind(cells: Sequence[Cell], split: str | None = None) -> Rate | None:
     return _pool(_rows(first.values(), "blind", split))
 
 
+def display_name(model: str) -> str:
+    """A model's column name: its registry entry's (the paper's), else the label as is."""
+    return model_spec(model).display_name if model in model_names() else model
+
+
 def _order(names: Iterable[str], order: Sequence[str]) -> list[str]:
     def key(name: str):
         base = name.split(" (pretrained")[0]
@@ -232,7 +224,7 @@ def _paper(d: dict, row: str, model: str) -> str:
 
 def _paper_line(d: dict, row: str, models: Sequence[str]) -> str:
     parts = [
-        f"{PAPER_MODEL_NAMES.get(m, m)} {_paper(d, row, m)}"
+        f"{display_name(m)} {_paper(d, row, m)}"
         for m in models
         if _paper(d, row, m) != "—"
     ]
@@ -240,7 +232,7 @@ def _paper_line(d: dict, row: str, models: Sequence[str]) -> str:
 
 
 def cross_task(cells: Sequence[Cell]) -> ResultTable:
-    models = _order((c.label for c in cells), MODEL_ORDER)
+    models = _order((c.label for c in cells), model_names())
     tasks = _order((c.task for c in cells), TASK_ORDER)
     table = ResultTable(
         "Cross-task (Table 1): each task pooled over levels, splits and seeds",
@@ -281,7 +273,7 @@ def cross_task(cells: Sequence[Cell]) -> ResultTable:
 
 
 def cross_level(cells: Sequence[Cell]) -> ResultTable:
-    models = _order((c.label for c in cells), MODEL_ORDER)
+    models = _order((c.label for c in cells), model_names())
     levels = sorted({c.level for c in cells})
     table = ResultTable(
         "Cross-level (Table S3): each level pooled over tasks, splits and seeds",
@@ -312,7 +304,7 @@ def cross_level(cells: Sequence[Cell]) -> ResultTable:
 def dispersion(
     task_table: ResultTable, level_table: ResultTable, cells: Sequence[Cell]
 ) -> ResultTable:
-    models = _order((c.label for c in cells), MODEL_ORDER)
+    models = _order((c.label for c in cells), model_names())
     table = ResultTable(
         "Relative dispersion (Table S4): coefficient of variation = population std / mean",
         ["across", *models, "paper (RoboVerse, orientation only)"],
@@ -338,7 +330,7 @@ def dispersion(
             table.values[(name, m)] = cov
             row.append(text)
         line = " · ".join(
-            f"{PAPER_MODEL_NAMES.get(m, m)} {PAPER_DISPERSION[paper_row][m]:.2f} %"
+            f"{display_name(m)} {PAPER_DISPERSION[paper_row][m]:.2f} %"
             for m in models
             if m in PAPER_DISPERSION[paper_row]
         )
@@ -357,7 +349,7 @@ def _unimodal(label: str) -> bool:
 
 
 def emergence(cells: Sequence[Cell], threshold: float) -> ResultTable:
-    unimodal = _order((c.label for c in cells if _unimodal(c.label)), MODEL_ORDER)
+    unimodal = _order((c.label for c in cells if _unimodal(c.label)), model_names())
     settings = sorted({(c.task, c.level) for c in cells})
     table = ResultTable(
         f"Emergence (Table S5): settings where every single-modality model that ran is at or below {threshold:.2f}",
@@ -378,7 +370,7 @@ def emergence(cells: Sequence[Cell], threshold: float) -> ResultTable:
         table.values[((task, level), "dipole")] = dipole
         paper = PAPER_EMERGENCE.get((task, level))
         line = (
-            " · ".join(f"{PAPER_MODEL_NAMES[m]} {v:.2f}" for m, v in paper.items())
+            " · ".join(f"{display_name(m)} {v:.2f}" for m, v in paper.items())
             if paper
             else "—"
         )
@@ -405,7 +397,7 @@ def ablation(cells: Sequence[Cell], task: str) -> ResultTable:
     columns = [(lv, sp) for lv in levels for sp in SPLITS]
     extra = [
         m
-        for m in _order((c.label for c in of_task), MODEL_ORDER)
+        for m in _order((c.label for c in of_task), model_names())
         if m not in ABLATION_ROWS and m.startswith("dipole")
     ]
     models = [*ABLATION_ROWS, *extra]
@@ -442,7 +434,7 @@ def metaworld_dp3(cells: Sequence[Cell]) -> ResultTable:
     """MetaWorld tasks at L0 IID (DP3's protocol has no OOD split) beside DP3's published
     per-task success (:data:`~dipole_trl.experiments.paper.DP3_METAWORLD`)."""
     mw = [c for c in cells if c.task.startswith("metaworld/") and c.level == "L0"]
-    models = _order((c.label for c in mw), MODEL_ORDER)
+    models = _order((c.label for c in mw), model_names())
     table = ResultTable(
         "MetaWorld at L0, IID, beside DP3's published per-task success",
         [
