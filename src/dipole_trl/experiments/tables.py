@@ -49,7 +49,7 @@ import logging
 import math
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -231,33 +231,55 @@ def _paper_line(d: dict, row: str, models: Sequence[str]) -> str:
     return " · ".join(parts) if parts else "—"
 
 
-def cross_task(cells: Sequence[Cell]) -> ResultTable:
+def _grouped_table(
+    cells: Sequence[Cell],
+    title: str,
+    column: str,
+    groups: Sequence[str],
+    group_of: Callable[[Cell], str],
+    paper: dict,
+) -> tuple[ResultTable, list[str]]:
+    """One row per group (a task, a level): each model's pooled rate, its untrained row,
+    the blind replay and the paper's line; returns the table and the model columns."""
     models = _order((c.label for c in cells), model_names())
-    tasks = _order((c.task for c in cells), TASK_ORDER)
     table = ResultTable(
-        "Cross-task (Table 1): each task pooled over levels, splits and seeds",
-        ["task", *models, "blind", "paper (RoboVerse, orientation only)"],
-        [],
+        title, [column, *models, "blind", "paper (RoboVerse, orientation only)"], []
     )
-    for task in tasks:
-        of_task = [c for c in cells if c.task == task]
-        row, untrained = [task], ["↳ untrained"]
+    for group in groups:
+        of_group = [c for c in cells if group_of(c) == group]
+        row, untrained = [group], ["↳ untrained"]
         for m in models:
-            mine = [c for c in of_task if c.label == m]
+            mine = [c for c in of_group if c.label == m]
             rate = _pool(_rows(mine, "trained"))
-            table.values[(task, m)] = rate
+            table.values[(group, m)] = rate
             row.append(_fmt(rate))
             untrained.append(_fmt(_pool(_rows(mine, "untrained"))))
-        blind = table.values[(task, "blind")] = _blind(of_task)
-        row += [_fmt(blind), _paper_line(PAPER_CROSS_TASK, task, models)]
-        levels_of = {m: sorted({c.level for c in of_task if c.label == m}) for m in models}
+        blind = table.values[(group, "blind")] = _blind(of_group)
+        row += [_fmt(blind), _paper_line(paper, group, models)]
+        table.rows += [row, untrained + ["", ""]]
+    return table, models
+
+
+def cross_task(cells: Sequence[Cell]) -> ResultTable:
+    tasks = _order((c.task for c in cells), TASK_ORDER)
+    table, models = _grouped_table(
+        cells,
+        "Cross-task (Table 1): each task pooled over levels, splits and seeds",
+        "task",
+        tasks,
+        lambda c: c.task,
+        PAPER_CROSS_TASK,
+    )
+    for task in tasks:
+        levels_of = {
+            m: sorted({c.level for c in cells if c.task == task and c.label == m}) for m in models
+        }
         ran = {m: lv for m, lv in levels_of.items() if lv}
         if len({tuple(lv) for lv in ran.values()}) > 1:
             table.notes.append(
                 f"{task}: the models cover different levels, so their rates pool different cells: "
                 + "; ".join(f"{m}: {', '.join(lv)}" for m, lv in ran.items())
             )
-        table.rows += [row, untrained + ["", ""]]
     mean_row = ["mean over tasks"]
     for m in models:
         rates = [table.values[(t, m)] for t in tasks]
@@ -273,25 +295,14 @@ def cross_task(cells: Sequence[Cell]) -> ResultTable:
 
 
 def cross_level(cells: Sequence[Cell]) -> ResultTable:
-    models = _order((c.label for c in cells), model_names())
-    levels = sorted({c.level for c in cells})
-    table = ResultTable(
+    table, models = _grouped_table(
+        cells,
         "Cross-level (Table S3): each level pooled over tasks, splits and seeds",
-        ["level", *models, "blind", "paper (RoboVerse, orientation only)"],
-        [],
+        "level",
+        sorted({c.level for c in cells}),
+        lambda c: c.level,
+        PAPER_CROSS_LEVEL,
     )
-    for level in levels:
-        of_level = [c for c in cells if c.level == level]
-        row, untrained = [level], ["↳ untrained"]
-        for m in models:
-            mine = [c for c in of_level if c.label == m]
-            rate = _pool(_rows(mine, "trained"))
-            table.values[(level, m)] = rate
-            row.append(_fmt(rate))
-            untrained.append(_fmt(_pool(_rows(mine, "untrained"))))
-        blind = table.values[(level, "blind")] = _blind(of_level)
-        row += [_fmt(blind), _paper_line(PAPER_CROSS_LEVEL, level, models)]
-        table.rows += [row, untrained + ["", ""]]
     tasks_of = {m: sorted({c.task for c in cells if c.label == m}) for m in models}
     if len({tuple(t) for t in tasks_of.values()}) > 1:
         table.notes.append(

@@ -25,6 +25,7 @@ from torch import nn
 __all__ = [
     "ENCODER_FORMATS",
     "check_encoder_checkpoint",
+    "find_encoder",
     "load_pretrained_encoder",
     "read_encoder_checkpoint",
 ]
@@ -34,6 +35,24 @@ ENCODER_FORMATS = {
     "dipole_trl.multimae_encoder": "dipole_trl.pretrain.multimae",
     "dipole_trl.ponderv2_encoder": "dipole_trl.pretrain.ponderv2",
 }
+
+
+def find_encoder(target: nn.Module, cls: type, kind: str, model: str) -> nn.Module:
+    """The one ``cls`` encoder in ``target`` (or ``target`` itself).
+
+    Raises:
+        TypeError: ``target`` holds none or several (the message names ``kind`` and the
+            ``make_policy`` name ``model`` that has one).
+    """
+    if isinstance(target, cls):
+        return target
+    found = [m for m in target.modules() if isinstance(m, cls)]
+    if len(found) != 1:
+        raise TypeError(
+            f"load_pretrained_encoder: {type(target).__name__} holds {len(found)} {kind} "
+            f"encoders, expected exactly one (build the policy with make_policy('{model}', ...))"
+        )
+    return found[0]
 
 
 def read_encoder_checkpoint(

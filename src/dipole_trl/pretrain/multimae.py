@@ -29,10 +29,8 @@ saved: the policy uses only the encoder.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -45,6 +43,8 @@ from dipole_trl.data import load_demonstrations, read_metadata
 from dipole_trl.keys import DEPTH_KEY, RGB_KEY
 from dipole_trl.modules.depth import DEFAULT_MAX_DEPTH, normalize_depth
 from dipole_trl.modules.multimae import MultiMAEEncoder, MultiMAEPretrainer
+from dipole_trl.pretrain import find_encoder
+from dipole_trl.pretrain.loop import dataset_record, parse_command, pretraining_loop, write_summary
 from dipole_trl.training import make_lr_scheduler
 
 __all__ = [
@@ -116,32 +116,28 @@ def pretrain_multimae(
     scheduler = make_lr_scheduler(
         optimizer, num_training_steps=steps, num_warmup_steps=max(1, steps // 20)
     )
-    losses: list[float] = []
     start = time.monotonic()
     model.train()
-    for step in range(steps):
-        batch = buffer.sample()
+
+    def step_losses(batch):
         rgb = batch.get(RGB_KEY)[:, 0].to(torch.float32) * (2.0 / 255.0) - 1.0  # [B, 3, H, W]
         depth = normalize_depth(batch.get(DEPTH_KEY)[:, 0], max_depth=max_depth)[:, None]
-        out_losses = model(rgb, depth)
-        optimizer.zero_grad(set_to_none=True)
-        out_losses["loss"].backward()
-        optimizer.step()
-        scheduler.step()
-        losses.append(float(out_losses["loss"].detach()))
-        if log_every and (step % log_every == 0 or step == steps - 1):
-            logger.info(
-                "step %d loss %.4f (rgb %.4f, depth %.4f)",
-                step,
-                losses[-1],
-                float(out_losses["loss_rgb"].detach()),
-                float(out_losses["loss_depth"].detach()),
-            )
+        return model(rgb, depth)
+
+    def log(step, out_losses):
+        logger.info(
+            "step %d loss %.4f (rgb %.4f, depth %.4f)",
+            step,
+            float(out_losses["loss"].detach()),
+            float(out_losses["loss_rgb"].detach()),
+            float(out_losses["loss_depth"].detach()),
+        )
+
+    losses = pretraining_loop(
+        buffer.sample, step_losses, optimizer, scheduler, steps=steps, log_every=log_every, log=log
+    )
     info = {
-        "dataset": str(root),
-        "task": meta.get("info", {}).get("task"),
-        "level": meta.get("info", {}).get("level"),
-        "benchmark_version": meta.get("info", {}).get("benchmark_version"),
+        **dataset_record(root, meta),
         "steps": steps,
         "batch_size": batch_size,
         "lr": lr,
@@ -181,15 +177,7 @@ def save_encoder_checkpoint(
 
 
 def _find_encoder(target: nn.Module) -> MultiMAEEncoder:
-    if isinstance(target, MultiMAEEncoder):
-        return target
-    found = [m for m in target.modules() if isinstance(m, MultiMAEEncoder)]
-    if len(found) != 1:
-        raise TypeError(
-            f"load_pretrained_encoder: {type(target).__name__} holds {len(found)} MultiMAE "
-            "encoders, expected exactly one (build the policy with make_policy('rgbd_multimae', ...))"
-        )
-    return found[0]
+    return find_encoder(target, MultiMAEEncoder, "MultiMAE", "rgbd_multimae")
 
 
 def load_pretrained_encoder(
@@ -256,12 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--visible-fraction", type=float, default=0.25)
     parser.add_argument("--decoder-dim", type=int, default=256)
     parser.add_argument("--decoder-depth", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=42)
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: leave)")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    args = parse_command(parser, argv)
     summary = pretrain_multimae(
         args.dataset,
         out=args.out,
@@ -275,8 +258,7 @@ def main(argv: list[str] | None = None) -> None:
         decoder_depth=args.decoder_depth,
         seed=args.seed,
     )
-    summary.pop("losses")
-    sys.stdout.write(json.dumps({"out": str(args.out), **summary}) + "\n")
+    write_summary(args.out, summary, ("losses",))
 
 
 if __name__ == "__main__":

@@ -33,10 +33,8 @@ is not pretrained either; it is the policy's and starts from its own initializat
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -55,6 +53,8 @@ from dipole_trl.keys import (
 )
 from dipole_trl.modules.ponder import PonderV2Renderer, sample_rays
 from dipole_trl.modules.spunet import SPUNET_CONFIGS, SpUNetEncoder
+from dipole_trl.pretrain import find_encoder
+from dipole_trl.pretrain.loop import dataset_record, parse_command, pretraining_loop, write_summary
 from dipole_trl.training import make_lr_scheduler
 
 __all__ = [
@@ -138,39 +138,36 @@ def pretrain_ponderv2(
     scheduler = make_lr_scheduler(
         optimizer, num_training_steps=steps, num_warmup_steps=max(1, steps // 20)
     )
-    losses: list[float] = []
     depth_errors: list[float] = []
     start = time.monotonic()
     encoder.train()
     renderer.train()
-    for step in range(steps):
-        batch = buffer.sample()
+
+    def step_losses(batch):
         out_losses, depth_error = _step_losses(
             encoder, renderer, box, margin, batch, rays, generator
         )
-        optimizer.zero_grad(set_to_none=True)
-        out_losses["loss"].backward()
-        optimizer.step()
-        scheduler.step()
-        losses.append(float(out_losses["loss"].detach()))
         depth_errors.append(depth_error)
-        if log_every and (step % log_every == 0 or step == steps - 1):
-            logger.info(
-                "step %d loss %.4f (rgb %.4f, depth %.4f m, sdf %.4f, free %.4f, eik %.4f) inv_s %.0f",
-                step,
-                losses[-1],
-                *(
-                    float(out_losses[k].detach())
-                    for k in ("loss_rgb", "loss_depth", "loss_sdf", "loss_free_space")
-                ),
-                float(out_losses["loss_eikonal"].detach()),
-                float(out_losses["inv_s"]),
-            )
+        return out_losses
+
+    def log(step, out_losses):
+        logger.info(
+            "step %d loss %.4f (rgb %.4f, depth %.4f m, sdf %.4f, free %.4f, eik %.4f) inv_s %.0f",
+            step,
+            float(out_losses["loss"].detach()),
+            *(
+                float(out_losses[k].detach())
+                for k in ("loss_rgb", "loss_depth", "loss_sdf", "loss_free_space")
+            ),
+            float(out_losses["loss_eikonal"].detach()),
+            float(out_losses["inv_s"]),
+        )
+
+    losses = pretraining_loop(
+        buffer.sample, step_losses, optimizer, scheduler, steps=steps, log_every=log_every, log=log
+    )
     info = {
-        "dataset": str(root),
-        "task": meta.get("info", {}).get("task"),
-        "level": meta.get("info", {}).get("level"),
-        "benchmark_version": meta.get("info", {}).get("benchmark_version"),
+        **dataset_record(root, meta),
         "steps": steps,
         "batch_size": batch_size,
         "rays": rays,
@@ -237,15 +234,7 @@ def _config_of(encoder: SpUNetEncoder, config: str | None = None) -> dict:
 
 
 def _find_encoder(target: nn.Module) -> SpUNetEncoder:
-    if isinstance(target, SpUNetEncoder):
-        return target
-    found = [m for m in target.modules() if isinstance(m, SpUNetEncoder)]
-    if len(found) != 1:
-        raise TypeError(
-            f"load_pretrained_encoder: {type(target).__name__} holds {len(found)} SpUNet "
-            "encoders, expected exactly one (build the policy with make_policy('pc_ponderv2', ...))"
-        )
-    return found[0]
+    return find_encoder(target, SpUNetEncoder, "SpUNet", "pc_ponderv2")
 
 
 def load_pretrained_encoder(
@@ -317,12 +306,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--voxel-size", type=float, default=0.005)
     parser.add_argument("--resolution", type=int, default=32, help="feature volume cells per axis")
-    parser.add_argument("--seed", type=int, default=42)
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: leave)")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    args = parse_command(parser, argv)
     summary = pretrain_ponderv2(
         args.dataset,
         out=args.out,
@@ -335,9 +319,7 @@ def main(argv: list[str] | None = None) -> None:
         renderer_kwargs={"resolution": args.resolution},
         seed=args.seed,
     )
-    summary.pop("losses")
-    summary.pop("depth_errors")
-    sys.stdout.write(json.dumps({"out": str(args.out), **summary}) + "\n")
+    write_summary(args.out, summary, ("losses", "depth_errors"))
 
 
 if __name__ == "__main__":
