@@ -55,6 +55,7 @@ __all__ = [
 MODEL_FIELDS: tuple[str, ...] = (
     "rgb_in_channels",
     "crop_size",
+    "rgb_pool",
     "point_feature_dim",
     "max_depth",
     "vit_config",
@@ -118,7 +119,7 @@ def _build_dipole_family(cfg: PolicyConfig) -> ObservationEncoder:
     spec = model_spec(cfg.model)
     rgb_encoder = point_encoder = dropout = fusion = None
     if spec.rgb:
-        rgb_encoder = ResNet18Encoder(in_channels=cfg.rgb_in_channels)
+        rgb_encoder = ResNet18Encoder(in_channels=cfg.rgb_in_channels, pool=cfg.rgb_pool)
     if spec.points:
         in_channels = 6 if spec.point_color else 3
         point_encoder = PointNetEncoder(in_channels=in_channels, out_dim=cfg.point_feature_dim)
@@ -152,7 +153,9 @@ def _build_baseline(cfg: PolicyConfig) -> ObservationEncoder:
     """The paper's baselines with their own encoders (:mod:`dipole_trl.modules.baselines`)."""
     options = {
         name: getattr(cfg, name)
-        for name in ("max_depth", "vit_config", "spunet_config", "voxel_size", "point_feature_dim")
+        for name in (
+            "max_depth", "rgb_pool", "vit_config", "spunet_config", "voxel_size", "point_feature_dim"
+        )
         if getattr(cfg, name) is not None  # the options the model has, resolved by the config
     }
     return build_observation_encoder(
@@ -166,7 +169,7 @@ def _build_baseline(cfg: PolicyConfig) -> ObservationEncoder:
 
 # ----------------------------------------------------------------------------- entries
 # Table S1's model-dependent values, grouped by the part that has them
-_IMAGE = {"rgb_in_channels": 3, "crop_size": 0}
+_IMAGE = {"rgb_in_channels": 3, "crop_size": 0, "rgb_pool": "avg"}
 _RGBD = {"crop_size": 0, "max_depth": 3.0}
 _POINTS = {"point_feature_dim": 128}  # DIPOLE's PointNet; DP3's is 64
 _DROPOUT = {"dropout_p": 0.2, "dropout_granularity": "step", "dropout_keep_one": False}
@@ -240,7 +243,7 @@ _builtin(
 )
 _builtin(
     "rgbd_resnet18", "RGBD_resnet18", 20, rgb=True, depth=True, image_encoder="resnet18",
-    defaults=_RGBD, build_encoder=_build_baseline,
+    defaults={**_RGBD, "rgb_pool": "avg"}, build_encoder=_build_baseline,
 )
 _builtin(
     "rgbd_vit", "RGBD_ViT", 30, rgb=True, depth=True, image_encoder="vit",
