@@ -7,25 +7,31 @@ Usage::
     python bench/bench_gpu.py --cpu-reduced --out /tmp/gpu_bench   # tiny sizes, ~1 min on CPU
 
 Records, into ``OUT_DIR/gpu_bench.md`` (a markdown table, written after every section so
-that a run cut short keeps what it measured) and ``OUT_DIR/gpu_bench.json``:
+that a run cut short keeps what it measured) and ``OUT_DIR/gpu_bench.json``, in the order
+of what a user asks before renting GPUs:
 
 * the paper preset's training step at batch 128 (forward + backward + AdamW on random
-  inputs at 256 px, 4,096 points, To 3): samples/s and peak GPU memory, fp32 and bf16;
+  inputs at 256 px, 4,096 points, To 3): samples/s and peak GPU memory, bf16 and fp32
+  (TF32, as the preset runs), each in both image layouts (NCHW, channels-last);
+* the data path at paper size: batches of 128 windows read from a demonstration buffer
+  on disk (256 px, 4,096 points, To 3, horizon 16), prefetched, pinned and copied to the
+  GPU as the training job does: samples/s, to set against the step's;
 * one chunk (encode + sample) of the paper policy with DDPM-100 and DDIM-10, at batch 1
-  and at the evaluation batch (``--eval-batch``, the recipe's 10 envs), eager and with
-  :meth:`~dipole_trl.policy.DiffusionPolicy.compile_sampler` (``default`` mode, then
-  ``reduce-overhead``: CUDA graphs), the first call (compilation) timed apart;
-* the CUDA point sampler: ``depth_to_point_cloud`` from 256 x 256 depth to 4,096 points
-  (back-projection + batched torch FPS), one frame and 8 frames;
+  and at the evaluation batch (``--eval-batch``, the recipe's 10 envs), eager;
+* point sampling: farthest-point sampling of a cropped cloud of 26,000 points to 4,096,
+  and ``depth_to_point_cloud`` from a 256 x 256 depth map (back-projection + FPS);
+* the chunks again with :meth:`~dipole_trl.policy.DiffusionPolicy.compile_sampler`
+  (``default`` mode, then ``reduce-overhead``: CUDA graphs), the first call
+  (compilation) timed apart;
 * 200 training steps of the quick preset (64 px, 256 points, To 1, U-Net (64, 128, 256),
-  batch 32, bf16 where the device has it) from a demonstration buffer on disk (prefetched,
-  pinned, copied without blocking on the GPU), on the GPU and on the CPU: their ratio.
+  batch 32, bf16 where the device has it) on the GPU and on the CPU: their ratio.
 
-The sections run in that order and the compiled samplers last, each only if ``--budget``
-seconds leave room for it (a skipped row says so). Without CUDA, or with
-``--cpu-reduced``, every section runs at tiny sizes on the CPU (compiled with the
-``eager`` backend: dynamo only), so that the script and its rows are tested here
-(``tests/test_bench_gpu.py``).
+Each section runs only if ``--budget`` seconds leave room for it (a skipped row says so).
+It imports torch, tensordict, torchrl and the package's pure-torch modules only (no
+MuJoCo, gymnasium or tyro: ``bash bench/gpu.sh`` ships the wheels a bare GPU machine
+lacks). Without CUDA, or with ``--cpu-reduced``, every section runs at tiny sizes on the
+CPU (compiled with the ``eager`` backend: dynamo only), so that the script and its rows
+are tested here (``tests/test_bench_gpu.py``, from a venv without those packages).
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ from tensordict import TensorDict
 from dipole_trl import DiffusionLoss, keys, make_optimizer, make_policy
 from dipole_trl.data import DemonstrationBuffer, DemonstrationWriter
 from dipole_trl.run_config import preset_policy_fields
+from dipole_trl.runtime import MEMORY_FORMATS, resolve_memory_format, set_memory_format
+from dipole_trl.transforms.fps import farthest_point_sampling
 from dipole_trl.training import autocast_dtype
 from dipole_trl.transforms.point_cloud import depth_to_point_cloud
 
@@ -56,8 +64,9 @@ REQUIRED_ROWS = (
     "chunk DDPM-100, evaluation batch",
     "chunk DDIM-10, batch 1",
     "chunk DDIM-10, evaluation batch",
-    "CUDA point sampler, 4,096 points",
+    "point sampling, 4,096 points",
     "quick preset, 200 training steps",
+    "paper data path, batch 128",
 )
 PAPER = dict()  # PolicyConfig's defaults are the paper's Table S1
 QUICK = preset_policy_fields("quick")  # the training job's own preset
@@ -139,32 +148,77 @@ def _train_step(policy, amp_dtype, next_batch: Callable[[], TensorDict]):
 # ---------------------------------------------------------------------------- sections
 def paper_training_step(report: Report, device: torch.device, reduced: bool) -> None:
     batch, repeats = (4, 2) if reduced else (128, 5)
-    for precision in ("fp32",) if reduced else ("fp32", "bf16"):
-        torch.manual_seed(0)
-        policy = make_policy("dipole", action_dim=9, proprio_dim=9, **(TINY if reduced else PAPER))
-        policy.to(device).train()
-        data = _observations(policy, batch, device, actions=True)
-        step = _train_step(policy, autocast_dtype(precision, device), lambda data=data: data)
-        step()  # warm-up (cuDNN autotuning, allocator)
-        if device.type == "cuda":
-            torch.cuda.reset_peak_memory_stats(device)
-        seconds = statistics.median(_timed(step, device, repeats))
-        report.add(
-            REQUIRED_ROWS[0],
-            f"{precision}, batch {batch}" + (" (reduced: tiny model)" if reduced else ""),
-            f"{batch / seconds:,.1f} samples/s ({seconds * 1e3:,.0f} ms a step), {_peak_gib(device)}",
-            samples_per_s=batch / seconds,
-            peak_bytes=torch.cuda.max_memory_allocated(device) if device.type == "cuda" else None,
+    precisions = ("fp32",) if reduced else ("bf16", "fp32")  # bf16: the preset's on CUDA
+    for precision in precisions:
+        for layout in ("contiguous", "channels_last"):  # contiguous: the preset's on CUDA
+            torch.manual_seed(0)
+            policy = make_policy(
+                "dipole", action_dim=9, proprio_dim=9, **(TINY if reduced else PAPER)
+            )
+            set_memory_format(policy.to(device).train(), MEMORY_FORMATS[layout])
+            data = _observations(policy, batch, device, actions=True)
+            step = _train_step(policy, autocast_dtype(precision, device), lambda data=data: data)
+            step()  # warm-up (cuDNN autotuning, allocator)
+            if device.type == "cuda":
+                torch.cuda.reset_peak_memory_stats(device)
+            seconds = statistics.median(_timed(step, device, repeats))
+            report.add(
+                REQUIRED_ROWS[0],
+                f"{precision}, {layout}, batch {batch}"
+                + (" (reduced: tiny model)" if reduced else ""),
+                f"{batch / seconds:,.1f} samples/s ({seconds * 1e3:,.0f} ms a step), "
+                f"{_peak_gib(device)}",
+                samples_per_s=batch / seconds,
+                precision=precision,
+                memory_format=layout,
+                peak_bytes=torch.cuda.max_memory_allocated(device)
+                if device.type == "cuda"
+                else None,
+            )
+            del data, step, policy
+            if device.type == "cuda":
+                torch.cuda.empty_cache()
+
+
+def data_path(report: Report, device: torch.device, reduced: bool) -> None:
+    """Batches of the paper's windows from a buffer on disk, to the device, as training reads them."""
+    batch, batches = (4, 3) if reduced else (128, 20)
+    fields = {**TINY, "n_obs_steps": 3} if reduced else PAPER
+    config = make_policy("dipole", action_dim=9, proprio_dim=9, **fields).config
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "demos"
+        start = time.perf_counter()
+        episodes, length = (3, 24) if reduced else (12, 60)
+        _write_dataset(root, config, episodes=episodes, length=length)
+        written = time.perf_counter() - start
+        buffer = DemonstrationBuffer.for_policy(
+            root,
+            config,
+            batch_size=batch,
+            prefetch=1 if device.type == "cuda" else None,  # the training job's default
+            device=device,
+            seed=0,
         )
-        del data, step
-        if device.type == "cuda":
-            torch.cuda.empty_cache()
+        buffer.sample()  # warm-up: the prefetch thread, pinned buffers
+        seconds = sum(_timed(buffer.sample, device, batches)) / batches
+        buffer.shutdown()
+    s, n = config.image_size, config.num_points
+    report.add(
+        REQUIRED_ROWS[7],
+        f"{s} px, {n:,} points, To {config.n_obs_steps}, horizon {config.horizon}; "
+        f"{episodes} x {length} steps on disk (written in {written:.0f} s), "
+        + ("prefetched, pinned" if device.type == "cuda" else "CPU, no prefetch")
+        + (" (reduced)" if reduced else ""),
+        f"{batch / seconds:,.0f} samples/s ({seconds * 1e3:,.1f} ms a batch)",
+        samples_per_s=batch / seconds,
+    )
 
 
 def _chunk_policy(device: torch.device, reduced: bool):
     torch.manual_seed(0)
     policy = make_policy("dipole", action_dim=9, proprio_dim=9, **(TINY if reduced else PAPER))
-    return policy.to(device).eval()
+    # the layout the training job picks for the device ("auto")
+    return set_memory_format(policy.to(device).eval(), resolve_memory_format("auto", device))
 
 
 def chunks(
@@ -212,7 +266,29 @@ def chunks(
 
 
 def point_sampler(report: Report, device: torch.device, reduced: bool) -> None:
-    side, points = (64, 512) if reduced else (256, 4096)
+    cloud, points = (2_000, 512) if reduced else (26_000, 4096)
+    gen = torch.Generator(device=device).manual_seed(0)
+    # a cropped tabletop cloud: a table plane and a box on it, as the workspace crop leaves
+    table = torch.rand(cloud * 3 // 4, 3, generator=gen, device=device) * torch.tensor(
+        [0.6, 0.5, 0.002], device=device
+    )
+    box = torch.rand(cloud - table.shape[0], 3, generator=gen, device=device) * 0.08
+    xyz = torch.cat([table, box + torch.tensor([0.3, 0.2, 0.0], device=device)])
+
+    def fps(xyz=xyz):
+        return farthest_point_sampling(xyz, points, backend="torch", start_index=0)
+
+    fps()
+    seconds = statistics.median(_timed(fps, device, 2 if reduced else 5))
+    report.add(
+        REQUIRED_ROWS[5],
+        f"FPS of a cropped cloud, {cloud:,} -> {points:,} points"
+        + (" (reduced, CPU)" if reduced else ""),
+        f"{seconds * 1e3:,.1f} ms a cloud ({1 / seconds:,.0f} clouds/s)",
+        ms_per_frame=seconds * 1e3,
+        frames=1,
+    )
+    side = 64 if reduced else 256
     f = (side / 2) / torch.tan(torch.deg2rad(torch.tensor(55.0 / 2)))
     k = torch.tensor([[f, 0, (side - 1) / 2], [0, f, (side - 1) / 2], [0, 0, 1]], device=device)
     for frames in (1, 8):
@@ -279,6 +355,7 @@ def quick_steps(
                 continue
             torch.manual_seed(0)
             policy = make_policy("dipole", action_dim=9, proprio_dim=9, **fields).to(where).train()
+            set_memory_format(policy, resolve_memory_format("auto", where))
             buffer = DemonstrationBuffer.for_policy(
                 root,
                 policy.config,
@@ -342,21 +419,23 @@ def main(argv: list[str] | None = None) -> Path:
         + ("REDUCED (tiny sizes, CPU: checks the script, measures nothing)" if reduced else "full"),
     ]
     report = Report(Path(args.out), header)
-    if device.type == "cuda":
+    if device.type == "cuda":  # as the paper preset runs: cuDNN autotuning, TF32 matmuls
         torch.backends.cudnn.benchmark = True
-    modes = [None, "default"] + ([] if reduced else ["reduce-overhead"])
+        torch.set_float32_matmul_precision("high")
+        torch.backends.cudnn.allow_tf32 = True
+
+    def chunk_section(mode):
+        return lambda: chunks(report, device, reduced, eval_batch, compiled=mode, budget=budget)
+
+    compiled = ["default"] + ([] if reduced else ["reduce-overhead"])
+    # the most asked-for figures first: a run cut short keeps them
     sections = [
         ("training step", lambda: paper_training_step(report, device, reduced)),
-        ("point sampler", lambda: point_sampler(report, device, reduced)),
+        ("data path", lambda: data_path(report, device, reduced)),
+        ("chunks eager", chunk_section(None)),
+        ("point sampling", lambda: point_sampler(report, device, reduced)),
+        *[(f"chunks {mode}", chunk_section(mode)) for mode in compiled],
         ("quick steps", lambda: quick_steps(report, device, reduced, budget)),
-    ] + [
-        (
-            f"chunks {mode or 'eager'}",
-            lambda mode=mode: chunks(
-                report, device, reduced, eval_batch, compiled=mode, budget=budget
-            ),
-        )
-        for mode in modes
     ]
     for name, section in sections:
         try:

@@ -10,7 +10,8 @@
 #   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 \
 #     --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 \
 #     --platform manylinux2014_x86_64 -d .whl \
-#     tensordict==0.15.7 torchrl==0.15.0 hoptorch==0.1.4 pyvers==0.2.3
+#     tensordict==0.15.7 torchrl==0.15.0 hoptorch==0.1.4 pyvers==0.2.3 \
+#     torchvision==0.29.1   # only if the machine lacks it: the one built for its torch
 #
 # then run, with `.whl` carried and a 600 s limit: bash bench/gpu.sh "$OUT"
 # Without CUDA (or with --cpu-reduced) it runs a reduced form on the CPU in about a minute.

@@ -23,10 +23,17 @@ def _bench_module():
 
 @pytest.mark.skipif(sys.platform == "win32", reason="a bash script")
 def test_reduced_run_writes_every_required_row(tmp_path):
+    # from a venv holding torch, torchvision, tensordict and torchrl only: a bare GPU
+    # machine plus the wheels gpu.sh ships (no MuJoCo, gymnasium, tyro, timm or tqdm)
+    from _torch_only_venv import make_torch_only_venv
+
+    python = make_torch_only_venv(tmp_path / "venv")
+    probe = "import importlib.util as u; print([m for m in ('mujoco', 'gymnasium', 'tyro') if u.find_spec(m)])"
+    assert subprocess.run([str(python), "-c", probe], capture_output=True, text=True).stdout.strip() == "[]"
     out = tmp_path / "gpu"
     env = {
         **os.environ,
-        "PYTHON": sys.executable,
+        "PYTHON": str(python),
         "OMP_NUM_THREADS": "1",
         "PYTHONPATH": str(ROOT / "src"),
     }
@@ -35,7 +42,7 @@ def test_reduced_run_writes_every_required_row(tmp_path):
         env=env,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = (out / "gpu_bench.md").read_text()

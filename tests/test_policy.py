@@ -390,3 +390,65 @@ def test_proprio_noise_has_its_std_in_training_and_is_off_at_inference():
 def test_bad_proprio_noise_is_named(value):
     with pytest.raises(ConfigError, match="proprio_noise: got .*expected a finite number >= 0"):
         make_small_policy("pc_dp3", proprio_noise=value)
+
+
+def _host_calls_of_a_chunk(policy, cond, monkeypatch, **kwargs) -> dict[str, int]:
+    """Counts the calls that build a tensor from host data or wait for the device, in one
+    ``policy.sample`` call (after a first call that builds what is kept)."""
+    counts = dict.fromkeys(["tensor", "as_tensor", "item", "tolist", "bool", "cpu", "table"], 0)
+
+    def counted(name, real):
+        def wrapper(*args, **kw):
+            counts[name] += 1
+            return real(*args, **kw)
+
+        return wrapper
+
+    policy.sample(cond, **kwargs)
+    monkeypatch.setattr(torch, "tensor", counted("tensor", torch.tensor))
+    real_as_tensor = torch.as_tensor
+
+    def as_tensor(data, *args, **kw):  # a tensor already on its device is not a copy
+        counts["as_tensor"] += not isinstance(data, torch.Tensor)
+        return real_as_tensor(data, *args, **kw)
+
+    monkeypatch.setattr(torch, "as_tensor", as_tensor)
+    for name, attr in (("item", "item"), ("tolist", "tolist"), ("bool", "__bool__"), ("cpu", "cpu")):
+        monkeypatch.setattr(torch.Tensor, attr, counted(name, getattr(torch.Tensor, attr)))
+    monkeypatch.setattr(
+        policy.scheduler, "step_table", counted("table", policy.scheduler.step_table)
+    )
+    try:
+        policy.sample(cond, **kwargs)
+    finally:
+        monkeypatch.undo()
+    return counts
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_the_denoising_loop_builds_no_tensor_and_never_syncs(sampler, monkeypatch):
+    # Before: torch.tensor(t, device=...) at every step (a host-to-device copy and a sync on
+    # CUDA, 100 per DDPM chunk) and the step table rebuilt for every chunk.
+    torch.manual_seed(0)
+    policy = make_small_policy("pc_dp3").eval()
+    cond = torch.randn(2, policy.global_cond_dim)
+    for steps in (2, 10):
+        counts = _host_calls_of_a_chunk(
+            policy, cond, monkeypatch, sampler=sampler, num_inference_steps=steps
+        )
+        assert counts == dict.fromkeys(counts, 0), (steps, counts)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_cuda_chunk_runs_under_the_sync_debug_mode():
+    torch.manual_seed(0)
+    policy = make_small_policy("pc_dp3").eval().cuda()
+    cond = torch.randn(2, policy.global_cond_dim, device="cuda")
+    for sampler in ("ddpm", "ddim"):  # builds the kept tables
+        policy.sample(cond, sampler=sampler, num_inference_steps=10)
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        policy.sample(cond, sampler="ddpm", num_inference_steps=10)
+        policy.sample(cond, sampler="ddim", num_inference_steps=10)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")

@@ -365,38 +365,51 @@ class DiffusionPolicy(TensorDictModuleBase):
         num_inference_steps: int | None = None,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
-        """Denoises a chunk from Gaussian noise: ``[B, G]`` -> normalized ``[B, T, Da]``."""
+        """Denoises a chunk from Gaussian noise: ``[B, G]`` -> normalized ``[B, T, Da]``.
+
+        Eager and compiled (:meth:`compile_sampler`) run the same loop: the visited steps
+        as a device tensor and the update coefficients
+        (:meth:`~dipole_trl.modules.diffusion.NoiseScheduler.step_table`) are built once per
+        sampler, step count, device and dtype and kept, so the loop constructs no tensor
+        but the DDPM noise it draws, copies nothing from the host and never waits for the
+        device (no ``.item()``, no branch on a tensor).
+        """
         sampler = sampler or self.sampler
         num_inference_steps = num_inference_steps or self.num_inference_steps
         cache = self.unet.condition_cache(global_cond)  # the same at every denoising step
         shape = (global_cond.shape[0], self.horizon, self.action_dim)
-        step = self.__dict__.get("_compiled_step")
-        if step is None:
-            return self.scheduler.sample(
-                lambda x, t: self.unet(x, t, cond_cache=cache),
-                shape,
-                sampler=sampler,
-                num_inference_steps=num_inference_steps,
-                generator=generator,
-                device=global_cond.device,
-                dtype=global_cond.dtype,
-            )
-        steps, table = self.scheduler.step_table(sampler, num_inference_steps)
         device, dtype = global_cond.device, global_cond.dtype
-        timesteps = torch.tensor(steps, device=device)
+        steps, timesteps, table = self._step_table(sampler, num_inference_steps, device)
+        compiled = self.__dict__.get("_compiled_step")
+        step = compiled or self._denoise_step
         x = torch.randn(shape, generator=generator, device=device, dtype=dtype)
         no_noise = torch.zeros_like(x)
         for i, t in enumerate(steps):
-            # drawn where the eager sampler draws (DDPM, every step but t = 0): same stream
+            # drawn where DDPM draws (every step but t = 0), in the stream's order
             draw = sampler == "ddpm" and t > 0
             noise = (
                 torch.randn(shape, generator=generator, device=device, dtype=dtype)
                 if draw
                 else no_noise
             )
-            torch.compiler.cudagraph_mark_step_begin()  # the previous output may be reused
-            x = step(x, timesteps[i], table[i], noise, cache).clone()
+            if compiled is None:
+                x = step(x, timesteps[i], table[i], noise, cache)
+            else:
+                torch.compiler.cudagraph_mark_step_begin()  # the previous output may be reused
+                x = step(x, timesteps[i], table[i], noise, cache).clone()
         return x
+
+    def _step_table(
+        self, sampler: SamplerName, num_inference_steps: int, device: torch.device
+    ) -> tuple[list[int], torch.Tensor, torch.Tensor]:
+        """``(steps, timesteps [S] int64, table [S, 6])`` on ``device``, built once and kept."""
+        tables = self.__dict__.setdefault("_step_tables", {})
+        key = (sampler, num_inference_steps, device)
+        if key not in tables:
+            steps, table = self.scheduler.step_table(sampler, num_inference_steps)
+            timesteps = torch.tensor(steps, dtype=torch.long, device=device)
+            tables[key] = (steps, timesteps, table.to(device))
+        return tables[key]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -19,6 +19,7 @@ Examples:
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -63,13 +64,28 @@ class TrainConfig:
     """Batches sampled ahead in a thread; -1: 1 on CUDA, 0 on CPU (where it slows the step)."""
     seed: int = 42
     """Seeds demonstrations, initialization, sampling and evaluation (0 <= seed < 2**31)."""
-    device: str = "cpu"
-    """Training and evaluation device: cpu or cuda (each DDP rank takes cuda:LOCAL_RANK)."""
+    device: str = "auto"
+    """Training and evaluation device: auto (cuda when available, else cpu), cpu, cuda or
+    cuda:N (each DDP rank takes cuda:LOCAL_RANK)."""
     precision: Literal["fp32", "bf16", "auto"] = "fp32"
     """Forward pass: fp32, bf16 (autocast; the loss stays fp32), auto (bf16 on CUDA, AMX, AVX-512 BF16)."""
+    cudnn_benchmark: bool = False
+    """On CUDA: let cuDNN pick the fastest convolution kernels for the run's fixed shapes."""
+    tf32: bool = False
+    """On CUDA: fp32 matmuls and convolutions in TF32 (torch.set_float32_matmul_precision("high"))."""
+    memory_format: Literal["auto", "channels_last", "contiguous"] = "auto"
+    """Layout of the ResNet's images and weights: auto is channels_last on the CPU (measured
+    faster there) and contiguous (NCHW) on CUDA, where GroupNorm runs NCHW and channels-last
+    would convert around every norm (docs/performance.md, "GPU")."""
+    dist_timeout_min: float = 60.0
+    """DDP: minutes a collective (and the start of the process group) may wait; rank 0
+    generates missing demonstrations before it joins the group."""
     # optimization (paper Table S1)
     batch_size: int = 128
     """Global batch size (split over DDP ranks)."""
+    grad_accum: int = 1
+    """Micro-batches per optimization step: each rank's batch runs forward and backward in
+    N parts of batch / (ranks x N) samples (less activation memory, the same update)."""
     num_epochs: int = 1000
     """Training epochs."""
     steps_per_epoch: int = 250
@@ -93,6 +109,8 @@ class TrainConfig:
     """Steps between logged scalars (and the Eq. 1 gradient norms)."""
     checkpoint_every: int = 5000
     """Steps between periodic checkpoints (and at the end)."""
+    keep_checkpoints: int = 3
+    """Periodic checkpoints kept (the newest K; the final checkpoint.pt besides); 0: all."""
     logger: Literal["csv", "wandb"] = "csv"
     """csv or wandb (offline unless --wandb-online)."""
     wandb_online: bool = False
@@ -106,8 +124,12 @@ class TrainConfig:
     """Splits evaluated (MetaWorld's DP3 protocol has no OOD split: --eval-splits iid)."""
     eval_envs: int = 10
     """Environments stepped together."""
-    eval_parallel: bool = False
-    """Run the evaluation environments in worker processes."""
+    eval_parallel: bool = field(default_factory=lambda: (os.cpu_count() or 1) >= 8)
+    """Run the evaluation environments in worker processes (default: on machines with
+    at least 8 cores)."""
+    compile_sampler: Literal["auto", "off", "default", "reduce-overhead"] = "auto"
+    """Evaluation: torch.compile the denoising step in this mode (reduce-overhead: CUDA
+    graphs); auto is reduce-overhead on CUDA and off on the CPU."""
     eval_masked: bool = True
     """Also evaluate with the RGB feature masked and with the point-cloud feature masked."""
     eval_blind: bool = True
@@ -129,8 +151,9 @@ class TrainConfig:
 # A preset is (policy fields, run fields). Policy fields a model does not have (the
 # dropout of pc_dp3) are left out for that model.
 PRESETS: dict[str, tuple[dict, dict]] = {
-    # The paper's Table S1 (the dataclass defaults); a GPU job.
-    "paper": ({}, {}),
+    # The paper's Table S1 (the dataclass defaults); a GPU job: bf16 autocast, cuDNN
+    # autotuning and TF32 there (each only on CUDA; on a CPU bf16 only with AMX / AVX-512 BF16).
+    "paper": ({}, dict(precision="auto", cudnn_benchmark=True, tf32=True)),
     # Sized for a 2-core CPU: small images, points and U-Net, fewer steps and trials.
     # With To = 1 the cross-attention has one key per query and reduces to a fixed linear
     # exchange of the two features (docs/policy.md): the quick result is of that form.

@@ -48,6 +48,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +61,7 @@ from dipole_trl.checkpoint import (
     build_policy,
     get_rng_state,
     latest_checkpoint,
+    prune_checkpoints,
     restore_training_state,
     save_checkpoint,
     training_state,
@@ -73,8 +75,15 @@ from dipole_trl.modules.baselines import pretrained_from
 from dipole_trl.objectives import DiffusionLoss
 from dipole_trl.pretrain import load_pretrained_encoder
 from dipole_trl.run_config import PRESETS, TrainConfig, preset_config
+from dipole_trl.runtime import (
+    resolve_device,
+    resolve_memory_format,
+    runtime_info,
+    set_memory_format,
+)
 from dipole_trl.training import (
     EMA,
+    accumulate_backward,
     autocast_dtype,
     encoder_grad_norms,
     make_logger,
@@ -135,6 +144,14 @@ def git_commit() -> str | None:
     return proc.stdout.strip() if proc.returncode == 0 and proc.stdout.strip() else None
 
 
+def _clock(device: torch.device, sync: bool) -> float:
+    """``time.perf_counter()``, after the device's queued work when ``sync`` (CUDA runs
+    asynchronously: an unsynchronized reading times the launch, not the work)."""
+    if sync and device.type == "cuda":
+        torch.cuda.synchronize(device)
+    return time.perf_counter()
+
+
 def train(cfg: TrainConfig) -> dict | None:
     """Runs ``cfg``: demonstrations, training, evaluation; returns the results report.
 
@@ -142,20 +159,27 @@ def train(cfg: TrainConfig) -> dict | None:
     than 0) the training summary; ``None`` when stopped early by the test hook
     ``DIPOLE_TRL_STOP_AT_STEP``.
     """
-    # ------------------------------------------------------------------ distributed
+    # ------------------------------------------------------------------ device
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
-    device = torch.device(cfg.device)
-    if world > 1:
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        if device.type == "cuda":
-            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-            torch.cuda.set_device(device)
-    if cfg.batch_size % world:
-        raise ValueError(f"--batch-size {cfg.batch_size} must be divisible by the {world} ranks")
+    device = resolve_device(cfg.device, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+        torch.backends.cudnn.benchmark = cfg.cudnn_benchmark
+        if cfg.tf32:  # matmuls and cuDNN convolutions in TF32
+            torch.set_float32_matmul_precision("high")
+            torch.backends.cudnn.allow_tf32 = True
+    if cfg.batch_size % (world * cfg.grad_accum):
+        raise ValueError(
+            f"--batch-size {cfg.batch_size} must be divisible by the {world} ranks x "
+            f"--grad-accum {cfg.grad_accum}"
+        )
     amp_dtype = autocast_dtype(cfg.precision, device)  # None: plain fp32
+    memory_format = resolve_memory_format(cfg.memory_format, device)
     is_main, commit, out = rank == 0, git_commit(), Path(cfg.out)
-    run_config = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict()}
+    runtime = runtime_info(device, amp_dtype, memory_format, world)
+    run_config = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict(), "runtime": runtime}
     if is_main:
+        print(json.dumps({"runtime": runtime}), flush=True)
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(run_config, indent=2))
     # A test hook, not a user option: stop after this step as if the job were killed.
@@ -166,7 +190,10 @@ def train(cfg: TrainConfig) -> dict | None:
     np.random.seed(cfg.seed)
 
     # ------------------------------------------------------------------ demonstrations
-    # Generated once by the scripted expert (rank 0); reused by every later run.
+    # Generated once by the scripted expert; reused by every later run. Rank 0 generates
+    # missing ones before it joins the process group, so that no rank waits in a
+    # collective (NCCL's default timeout is 10 min, 100 paper-size demonstrations can take
+    # longer): the others wait in the group's start, bounded by --dist-timeout-min.
     layout = dict(
         image_size=cfg.policy.image_size,
         num_points=cfg.policy.num_points,
@@ -177,12 +204,17 @@ def train(cfg: TrainConfig) -> dict | None:
     if cfg.variant is not None:  # the task's own layout otherwise (dataset names unchanged)
         layout["variant"] = cfg.variant
     if is_main:
-        data = ensure_demonstrations(
+        ensure_demonstrations(
             cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, workers=cfg.gen_workers, **layout
         )
-    if world > 1:
-        dist.barrier()
-    data = ensure_demonstrations(cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, **layout)
+    if world > 1:  # NCCL between GPUs, gloo between CPU processes
+        dist.init_process_group(
+            "nccl" if device.type == "cuda" else "gloo",
+            timeout=timedelta(minutes=cfg.dist_timeout_min),
+        )
+    data = ensure_demonstrations(
+        cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, progress=False, **layout
+    )
 
     # ------------------------------------------------------------------ demo buffer
     # Each rank samples its own shard of the demonstrations; one background thread
@@ -212,6 +244,7 @@ def train(cfg: TrainConfig) -> dict | None:
     if cfg.pretrained:  # before the EMA copy and the optimizer see the weights
         load_pretrained_encoder(policy, cfg.pretrained)
     policy.to(device)
+    set_memory_format(policy, memory_format)  # before the EMA copy: both alike
 
     # ------------------------------------------------------------------ loss, optimizer, EMA
     loss_module = DiffusionLoss(policy)
@@ -245,7 +278,6 @@ def train(cfg: TrainConfig) -> dict | None:
             scheduler=scheduler,
             sampler=buffer,
             rank=rank,
-            map_location=device,
         )
         if is_main:
             print(json.dumps({"resumed_from": str(latest), "step": step}))
@@ -286,24 +318,29 @@ def train(cfg: TrainConfig) -> dict | None:
         total=cfg.total_steps, initial=step, desc="train", disable=not is_main, dynamic_ncols=True
     )
     loss = None  # stays None when resumed from the final step (a run killed during evaluation)
-    while step < cfg.total_steps:
-        t0 = time.perf_counter()
-        batch = buffer.sample()  # on the device
-        t1 = time.perf_counter()
+    # the loss of a micro-batch; DDP all-reduces once per step (no_sync on the others)
+    def micro_loss(chunk):
         with torch.autocast(
             device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None
         ):
-            loss = train_loss(batch)["loss_diffusion"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+            return train_loss(chunk)["loss_diffusion"]
+
+    no_sync = train_loss.no_sync if world > 1 else None
+    while step < cfg.total_steps:
         log_now = logger is not None and ((step + 1) % cfg.log_every == 0 or step == 0)
+        # logged steps wait for the device, so their timings are the work's, not the queue's
+        t0 = _clock(device, log_now)
+        batch = buffer.sample()  # on the device
+        t1 = _clock(device, log_now)
+        optimizer.zero_grad(set_to_none=True)
+        loss = accumulate_backward(micro_loss, batch, cfg.grad_accum, no_sync=no_sync)
         if log_now:  # the paper's modality-collapse diagnostic (Eq. 1)
             grad_norms = encoder_grad_norms(policy)
         optimizer.step()
         scheduler.step()
         ema.update(policy)
         step += 1
-        t2 = time.perf_counter()
+        t2 = _clock(device, log_now)
         if log_now:
             logger.log_scalar("loss", loss.item(), step)
             logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
@@ -315,6 +352,8 @@ def train(cfg: TrainConfig) -> dict | None:
         bar.update(1)
         if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
             save(out / "checkpoints" / f"step_{step:08d}.pt")
+            if is_main:  # after the new one is whole: never fewer than K on disk
+                prune_checkpoints(out, cfg.keep_checkpoints)
         if stop_at_step and stop_at_step <= step < cfg.total_steps:
             bar.close()
             if is_main:
@@ -328,6 +367,8 @@ def train(cfg: TrainConfig) -> dict | None:
         "final_loss": None if loss is None else loss.item(),
         "ranks": world,
         "precision": "bf16" if amp_dtype is not None else "fp32",
+        "device": str(device),
+        "grad_accum": cfg.grad_accum,
     }
     if world > 1:  # the ranks must hold identical weights after every synchronized step
         checksum = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum()
@@ -356,6 +397,15 @@ def train(cfg: TrainConfig) -> dict | None:
     untrained = build_policy(policy_cfg, seed=cfg.seed).to(device) if cfg.eval_untrained else None
     if untrained is not None:
         untrained.set_normalization(stats)  # same action range: only the learning is missing
+        set_memory_format(untrained, memory_format)
+    # the sampler compiled once per policy (CUDA graphs on a GPU): a chunk is 100 U-Net calls
+    compile_mode = cfg.compile_sampler
+    if compile_mode == "auto":
+        compile_mode = "reduce-overhead" if device.type == "cuda" else "off"
+    if compile_mode != "off":
+        for evaluated in (ema.module, untrained, policy if cfg.eval_raw else None):
+            if evaluated is not None:
+                evaluated.compile_sampler(mode=compile_mode)
     suite = dict(seed=cfg.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
     rows = run_suite(
         ema.module.eval(),

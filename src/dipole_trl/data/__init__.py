@@ -36,6 +36,8 @@ Importing Diffusion Policy / DP3 zarr stores::
 ``docs/data.md`` describes the directory layout, the metadata schema and the padding.
 """
 
+import importlib
+
 from dipole_trl.data.buffer import (
     DemonstrationBuffer,
     WindowSampler,
@@ -43,7 +45,6 @@ from dipole_trl.data.buffer import (
     load_demonstrations,
     split_episodes,
 )
-from dipole_trl.data.importers.zarr import ZarrImportError, import_zarr
 from dipole_trl.data.metadata import SCHEMA_VERSION, read_metadata
 from dipole_trl.data.writer import DemonstrationWriter
 
@@ -59,3 +60,13 @@ __all__ = [
     "read_metadata",
     "split_episodes",
 ]
+
+# The importers load on first use: they need tqdm and the data extra, and the buffer
+# alone serves the GPU benchmark on a machine with torch only.
+_IMPORTERS = dict.fromkeys(["ZarrImportError", "import_zarr"], "dipole_trl.data.importers.zarr")
+
+
+def __getattr__(name: str):
+    if name in _IMPORTERS:
+        return getattr(importlib.import_module(_IMPORTERS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

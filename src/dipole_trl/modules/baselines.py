@@ -24,15 +24,16 @@ point cloud in metres (its voxel size is metric) and needs the ``ponderv2`` extr
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from torch import nn
 
 from dipole_trl.modules.condition import ObservationEncoder
 from dipole_trl.modules.depth import DEFAULT_MAX_DEPTH, DepthNormalizer
 from dipole_trl.modules.encoders import ProprioEncoder, ResNet18Encoder
-from dipole_trl.modules.multimae import MultiMAEEncoder
-from dipole_trl.modules.vit import RGBDViTEncoder, ViTConfigName
+
+if TYPE_CHECKING:
+    from dipole_trl.modules.vit import ViTConfigName
 
 __all__ = ["BASELINE_NAMES", "BaselineName", "build_observation_encoder", "pretrained_from"]
 
@@ -93,9 +94,13 @@ def build_observation_encoder(
         return ObservationEncoder(proprio, point_encoder=point)
     if name == "rgbd_resnet18":
         image = ResNet18Encoder(in_channels=4)
-    elif name == "rgbd_vit":
+    elif name == "rgbd_vit":  # timm, imported where used: the DIPOLE path runs on torch alone
+        from dipole_trl.modules.vit import RGBDViTEncoder
+
         image = RGBDViTEncoder(image_size, config=vit_config)
     else:
+        from dipole_trl.modules.multimae import MultiMAEEncoder
+
         image = MultiMAEEncoder(image_size, config=vit_config)
     return ObservationEncoder(
         proprio, rgb_encoder=image, depth_normalizer=DepthNormalizer(max_depth=max_depth)

@@ -259,8 +259,9 @@ class NoiseScheduler(nn.Module):
         steps = self.timesteps(num_inference_steps or self.num_train_timesteps)
         x = torch.randn(shape, generator=generator, device=device, dtype=dtype)
         ratio = self.num_train_timesteps // len(steps)
-        for t in steps:
-            eps = denoise(x, torch.tensor(t, device=device))
+        timesteps = torch.tensor(steps, device=device)  # one copy to the device, not one a step
+        for i, t in enumerate(steps):
+            eps = denoise(x, timesteps[i])
             if sampler == "ddpm":
                 x = self.ddpm_step(eps, t, x, t - ratio, generator=generator)
             elif sampler == "ddim":
