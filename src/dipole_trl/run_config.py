@@ -136,6 +136,9 @@ class TrainConfig:
     """Also replay the mean demonstration open loop (the blind baseline)."""
     eval_untrained: bool = True
     """Also evaluate the same network with its initial weights: a task it solves measures nothing."""
+    eval_baseline_trials: int = 0
+    """Trials per split of the untrained and blind rows (the first episodes of the same
+    stream); 0: --eval-trials. The untrained network costs as much as the trained one."""
     eval_raw: bool = False
     """Also evaluate the trained weights without EMA (no masking); short runs' EMA can trail them."""
     num_videos: int = 2

@@ -415,6 +415,7 @@ def train(cfg: TrainConfig) -> dict | None:
         demonstrations=buffer,
         video_dir=out / "videos",
         num_videos=cfg.num_videos,
+        baseline_trials=cfg.eval_baseline_trials or None,
         **suite,
     )
     if cfg.eval_raw:
