@@ -233,3 +233,18 @@ def test_resume_a_cpu_checkpoint_onto_cuda(tmp_path):
     assert step == 7 and all(s.device.type == "cpu" for s in seen)
     assert torch.equal(resumed[0], expected[0]) and torch.equal(resumed[1], expected[1])
     assert all(p.device.type == "cuda" for p in policy.parameters())
+
+
+def test_only_the_newest_periodic_checkpoints_are_kept(tmp_path):
+    from dipole_trl.checkpoint import latest_checkpoint, prune_checkpoints
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    for step in (5000, 10000, 15000, 20000, 25000):
+        save_checkpoint(run / "checkpoints" / f"step_{step:08d}.pt", {"step": step})
+        prune_checkpoints(run, keep=3)  # as the training job calls it after each save
+    save_checkpoint(run / "checkpoint.pt", {"step": 25000})  # the final one
+    kept = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert kept == ["step_00015000.pt", "step_00020000.pt", "step_00025000.pt"]
+    assert latest_checkpoint(run).name == "step_00025000.pt" and (run / "checkpoint.pt").exists()
+    assert prune_checkpoints(run, keep=0) == [] and len(kept) == 3  # 0 keeps every one
