@@ -372,7 +372,7 @@ class PolicyConfig:
                 "crop_size",
                 f"0 (no crop) or >= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
             )
-        if not self.crop_size and spec.get("rgb") and spec.get("encoder", "resnet18") == "resnet18":
+        if not self.crop_size and self.spec.rgb and self.spec.image_encoder == "resnet18":
             need(  # the image goes to the ResNet-18 uncropped
                 self.image_size >= 32,
                 "image_size",
