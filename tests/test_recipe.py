@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "offline_dipole.py"
@@ -376,6 +377,9 @@ def test_the_package_job_is_the_recipes_job(uninterrupted, data_dir, tmp_path):
     assert _losses(out) == _losses(uninterrupted)
     stored = json.loads((out / "config.json").read_text())
     assert stored["preset"] == "smoke" and stored["variant"] is None
+    # device auto resolves here to the CPU, and the run records what it ran on
+    assert stored["device"] == "auto" and stored["runtime"]["device"] == "cpu"
+    assert stored["runtime"]["precision"] == "fp32" and stored["runtime"]["torch"] == torch.__version__
 
 
 # ------------------------------------------------------------------ nothing silently wrong
