@@ -100,8 +100,8 @@ def runtime_info(
         "precision": "bf16" if amp_dtype is not None else "fp32",
         "memory_format": "channels_last" if memory_format == torch.channels_last else "contiguous",
         "ranks": world,
-        "torch": torch.__version__,
-        "cuda": torch.version.cuda if cuda else None,
+        "torch": str(torch.__version__),  # a TorchVersion would not load with weights_only
+        "cuda": str(torch.version.cuda) if cuda else None,
         "cudnn_benchmark": bool(torch.backends.cudnn.benchmark) if cuda else None,
         "float32_matmul_precision": torch.get_float32_matmul_precision(),
     }
