@@ -95,10 +95,7 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     assert not (out / "checkpoint.pt").exists() and not (out / "results.json").exists()
     resumed = _smoke(out, data_dir, "--resume", "--eval-raw")
     assert '"step": 5' in resumed.stdout
-    # the same job: the same losses, up to the reduction order of another thread count
-    got, expected = _losses(out), _losses(uninterrupted)
-    assert got.keys() == expected.keys()
-    assert all(got[k] == pytest.approx(expected[k], rel=1e-4) for k in got)  # bit for bit, every step
+    assert _losses(out) == _losses(uninterrupted)  # bit for bit, every step
 
     report = json.loads((out / "results.json").read_text())
     assert report["format"] == "dipole_trl.results" and report["model"] == "dipole"
