@@ -248,3 +248,34 @@ def test_only_the_newest_periodic_checkpoints_are_kept(tmp_path):
     assert kept == ["step_00015000.pt", "step_00020000.pt", "step_00025000.pt"]
     assert latest_checkpoint(run).name == "step_00025000.pt" and (run / "checkpoint.pt").exists()
     assert prune_checkpoints(run, keep=0) == [] and len(kept) == 3  # 0 keeps every one
+
+
+def test_a_checkpoint_older_than_a_policy_field_resumes_with_its_default(tmp_path):
+    """A field added since the checkpoint was written (e.g. ``rgb_pool``) is not in its
+    stored policy: it takes the default the checkpoint's network was built with."""
+    from dipole_trl import make_lr_scheduler, make_optimizer
+    from dipole_trl.checkpoint import load_checkpoint, restore_training_state
+    from dipole_trl.data.buffer import WindowSampler
+
+    _resume_round_trip(tmp_path, "cpu")  # writes tmp_path / "step.pt" (pc_dp3)
+    state = load_checkpoint(tmp_path / "step.pt")
+    config = PolicyConfig.for_model("pc_dp3", **SMALL)
+
+    def restore(stored_policy: dict) -> int:
+        save_checkpoint(tmp_path / "older.pt", {**state, "policy": stored_policy})
+        policy = build_policy(_spec())
+        optimizer = make_optimizer(policy)
+        return restore_training_state(
+            tmp_path / "older.pt",
+            config=config,
+            policy=policy,
+            ema=EMA(policy),
+            optimizer=optimizer,
+            scheduler=make_lr_scheduler(optimizer, num_training_steps=10, num_warmup_steps=2),
+            sampler=WindowSampler([20, 40], horizon=4, seed=3),
+        )
+
+    older = {k: v for k, v in state["policy"].items() if k != "point_feature_dim"}  # 64
+    assert restore(older) == 7
+    with pytest.raises(CheckpointError, match="point_feature_dim is 32 in the checkpoint"):
+        restore({**older, "point_feature_dim": 32})

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from dipole_trl.atomic import write_atomic
-from dipole_trl.config import PolicyConfig
+from dipole_trl.config import ConfigError, PolicyConfig
 from dipole_trl.policy import DiffusionPolicy
 
 __all__ = [
@@ -308,6 +308,10 @@ def restore_training_state(
     del map_location  # the objects' own devices decide where the tensors go
     state = load_checkpoint(path, map_location="cpu")
     stored, here = state.get("policy", {}), config.to_dict()
+    try:  # a checkpoint older than a field holds none: the field's default, as it was built
+        stored = PolicyConfig.from_dict(stored).to_dict()
+    except (ConfigError, TypeError, ValueError):
+        pass  # compared as stored: the mismatch is named below
     if stored != here:
         diff = [k for k in here if stored.get(k) != here[k]] + [k for k in stored if k not in here]
         pairs = "; ".join(
