@@ -311,7 +311,7 @@ def restore_training_state(
     try:  # a checkpoint older than a field holds none: the field's default, as it was built
         stored = PolicyConfig.from_dict(stored).to_dict()
     except (ConfigError, TypeError, ValueError):
-        pass  # compared as stored: the mismatch is named below
+        stored = dict(stored)  # no config this version builds: its fields are named below
     if stored != here:
         diff = [k for k in here if stored.get(k) != here[k]] + [k for k in stored if k not in here]
         pairs = "; ".join(
