@@ -25,6 +25,7 @@ import torch
 from dipole_trl import DiffusionLoss, keys, make_policy
 from dipole_trl.data import load_demonstrations
 from dipole_trl.policy import count_parameters
+from dipole_trl.run_config import preset_policy_fields
 
 MODELS = (
     "dipole",
@@ -35,14 +36,15 @@ MODELS = (
     "pc_dp3",
     "pc_ponderv2",
 )
-LAYOUT = dict(
-    n_obs_steps=1,
-    horizon=16,
-    n_action_steps=8,
-    down_dims=(64, 128, 256),
-    sampler="ddim",
-    num_inference_steps=10,
-)
+# the quick preset's window and U-Net, with DDIM-10 for the chunk timings
+LAYOUT = {
+    **{
+        k: preset_policy_fields("quick")[k]
+        for k in ("n_obs_steps", "horizon", "n_action_steps", "down_dims")
+    },
+    "sampler": "ddim",
+    "num_inference_steps": 10,
+}
 
 
 def bench(name: str, dataset: str, *, batch_size: int, steps: int, paper_size: bool) -> dict:

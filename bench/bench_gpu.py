@@ -53,8 +53,8 @@ from dipole_trl import DiffusionLoss, keys, make_optimizer, make_policy
 from dipole_trl.data import DemonstrationBuffer, DemonstrationWriter
 from dipole_trl.run_config import preset_policy_fields
 from dipole_trl.runtime import MEMORY_FORMATS, resolve_memory_format, set_memory_format
-from dipole_trl.transforms.fps import farthest_point_sampling
 from dipole_trl.training import autocast_dtype
+from dipole_trl.transforms.fps import farthest_point_sampling
 from dipole_trl.transforms.point_cloud import depth_to_point_cloud
 
 #: Row labels every run writes (a measured value or the reason it was skipped).
@@ -90,7 +90,10 @@ class Report:
         lines += [f"| {r['measurement']} | {r['setting']} | {r['value']} |" for r in self.rows]
         (self.out / "gpu_bench.md").write_text("\n".join(lines) + "\n")
         (self.out / "gpu_bench.json").write_text(
-            json.dumps({"header": self.header, "rows": self.rows}, indent=1)
+            json.dumps(
+                {"header": self.header, "required": list(REQUIRED_ROWS), "rows": self.rows},
+                indent=1,
+            )
         )
 
 
@@ -275,18 +278,26 @@ def point_sampler(report: Report, device: torch.device, reduced: bool) -> None:
     box = torch.rand(cloud - table.shape[0], 3, generator=gen, device=device) * 0.08
     xyz = torch.cat([table, box + torch.tensor([0.3, 0.2, 0.0], device=device)])
 
+    def row(call, setting: str, frames: int, value) -> None:
+        """Times ``call`` (warmed up once) and adds its row; ``value(seconds)`` says it."""
+        call()
+        seconds = statistics.median(_timed(call, device, 2 if reduced else 5))
+        report.add(
+            REQUIRED_ROWS[5],
+            setting + (" (reduced, CPU)" if reduced else ""),
+            value(seconds),
+            ms_per_frame=seconds * 1e3 / frames,
+            frames=frames,
+        )
+
     def fps(xyz=xyz):
         return farthest_point_sampling(xyz, points, backend="torch", start_index=0)
 
-    fps()
-    seconds = statistics.median(_timed(fps, device, 2 if reduced else 5))
-    report.add(
-        REQUIRED_ROWS[5],
-        f"FPS of a cropped cloud, {cloud:,} -> {points:,} points"
-        + (" (reduced, CPU)" if reduced else ""),
-        f"{seconds * 1e3:,.1f} ms a cloud ({1 / seconds:,.0f} clouds/s)",
-        ms_per_frame=seconds * 1e3,
-        frames=1,
+    row(
+        fps,
+        f"FPS of a cropped cloud, {cloud:,} -> {points:,} points",
+        1,
+        lambda seconds: f"{seconds * 1e3:,.1f} ms a cloud ({1 / seconds:,.0f} clouds/s)",
     )
     side = 64 if reduced else 256
     f = (side / 2) / torch.tan(torch.deg2rad(torch.tensor(55.0 / 2)))
@@ -307,15 +318,13 @@ def point_sampler(report: Report, device: torch.device, reduced: bool) -> None:
                 fps_backend="torch",
             )
 
-        sample()
-        seconds = statistics.median(_timed(sample, device, 2 if reduced else 5))
-        report.add(
-            REQUIRED_ROWS[5],
-            f"{side} x {side} depth -> {points:,} points, {frames} frame(s)"
-            + (" (reduced, CPU)" if reduced else ""),
-            f"{seconds * 1e3 / frames:,.1f} ms a frame ({seconds * 1e3:,.1f} ms the call)",
-            ms_per_frame=seconds * 1e3 / frames,
-            frames=frames,
+        row(
+            sample,
+            f"{side} x {side} depth -> {points:,} points, {frames} frame(s)",
+            frames,
+            lambda seconds, frames=frames: (
+                f"{seconds * 1e3 / frames:,.1f} ms a frame ({seconds * 1e3:,.1f} ms the call)"
+            ),
         )
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from dipole_trl.checkpoint import build_policy, load_checkpoint, load_policy
 from dipole_trl.data import DemonstrationBuffer
-from dipole_trl.evaluation import make_cells, plot_success, results_table, run_suite, write_results
+from dipole_trl.evaluation import make_cases, plot_success, results_table, run_suite, write_results
 from dipole_trl.modules.baselines import pretrained_from
 
 
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.blind_data:  # actions only: no observation is read for the blind baseline
         blind = DemonstrationBuffer(args.blind_data, horizon=1, obs_keys=[])
         baselines.append("blind")
-    cells = make_cells(
+    cases = make_cases(
         task,
         level,
         splits=args.split,
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / "eval"
     rows = run_suite(
         policy,
-        cells,
+        cases,
         seed=seed,
         baselines=baselines,
         untrained=untrained,

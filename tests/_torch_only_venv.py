@@ -1,7 +1,10 @@
-"""A virtual environment holding only torch, torchvision, numpy, tensordict and torchrl (and what they
-require), built from this interpreter's installed files by symbolic links: no MuJoCo,
-gymnasium, tyro or anything else of the project's dependencies. A GPU machine lent with
-torch alone, plus the tensordict / torchrl wheels ``bench/gpu.sh`` installs, looks like it.
+"""Virtual environments built from this interpreter's installed files by symbolic links, offline.
+
+:func:`make_torch_only_venv` holds only torch, torchvision, numpy, tensordict and torchrl
+(and what they require): no MuJoCo, gymnasium, tyro or anything else of the project's
+dependencies. A GPU machine lent with torch alone, plus the tensordict / torchrl wheels
+``bench/gpu.sh`` installs, looks like it. :func:`make_venv` holds the distributions of any
+requirement list (the project's own, to install a wheel of the project into).
 """
 
 from __future__ import annotations
@@ -46,6 +49,12 @@ def _closure(roots=ROOTS) -> list[metadata.Distribution]:
 
 def make_torch_only_venv(root: Path) -> Path:
     """Creates the venv at ``root``; returns its python."""
+    return make_venv(root, ROOTS)
+
+
+def make_venv(root: Path, roots) -> Path:
+    """Creates a venv at ``root`` holding the installed distributions ``roots`` need (the
+    requirement strings and what they require, without extras); returns its python."""
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(root)], check=True)
     python = root / "bin" / "python"
     target = Path(
@@ -57,7 +66,7 @@ def make_torch_only_venv(root: Path) -> Path:
         ).stdout.strip()
     )
     site = Path(sysconfig.get_paths()["purelib"])
-    for dist in _closure():
+    for dist in _closure(roots):
         tops = {Path(str(f)).parts[0] for f in dist.files or []}
         for top in tops:
             source = site / top

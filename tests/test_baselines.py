@@ -467,7 +467,7 @@ def test_policy_checkpoint_keeps_the_pretraining_label(demos, batch, tmp_path):
 def test_early_fusion_trains_on_benchmark_data_and_evaluates(demos):
     """``dipole_early_fusion`` reads the per-point colour the env and the demonstrations carry."""
     from dipole_trl.data import DemonstrationBuffer
-    from dipole_trl.evaluation import Cell, run_suite
+    from dipole_trl.evaluation import EvalCase, run_suite
 
     policy = _make("dipole_early_fusion")
     buffer = DemonstrationBuffer.for_policy(demos, policy.config, batch_size=8, seed=42)
@@ -499,11 +499,11 @@ def test_early_fusion_trains_on_benchmark_data_and_evaluates(demos):
     masked = policy.encode(sample)
     policy.obs_encoder.masked_modality = "none"
     assert not torch.allclose(masked, policy.encode(sample))
-    cells = [
-        Cell("close_box", "L1", "iid", trials=2),
-        Cell("close_box", "L1", "ood", masked="point_cloud", trials=2),
+    cases = [
+        EvalCase("close_box", "L1", "iid", trials=2),
+        EvalCase("close_box", "L1", "ood", masked="point_cloud", trials=2),
     ]
-    rows = run_suite(policy, cells, num_envs=2, max_steps=8, progress=False)
+    rows = run_suite(policy, cases, num_envs=2, max_steps=8, progress=False)
     assert [(r["split"], r["masked"], r["trials"]) for r in rows] == [
         ("iid", None, 2),  # an unmasked row records no masking
         ("ood", "point_cloud", 2),

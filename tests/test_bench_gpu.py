@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -14,13 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _bench_module():
-    spec = importlib.util.spec_from_file_location("bench_gpu", ROOT / "bench" / "bench_gpu.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
+@pytest.mark.slow  # ~30 s on 2 cores
 @pytest.mark.skipif(sys.platform == "win32", reason="a bash script")
 def test_reduced_run_writes_every_required_row(tmp_path):
     # from a venv holding torch, torchvision, tensordict and torchrl only: a bare GPU
@@ -46,10 +39,12 @@ def test_reduced_run_writes_every_required_row(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = (out / "gpu_bench.md").read_text()
-    rows = json.loads((out / "gpu_bench.json").read_text())["rows"]
+    written = json.loads((out / "gpu_bench.json").read_text())
+    rows, required = written["rows"], written["required"]  # the rows every run must write
     assert "REDUCED" in table and (out / "gpu_bench.log").is_file()
     assert not [r for r in rows if r["measurement"] == "error"], table
-    for label in _bench_module().REQUIRED_ROWS:
+    assert len(required) == 8 and "paper training step, batch 128" in required
+    for label in required:
         measured = [r for r in rows if r["measurement"] == label]
         assert measured, f"no row {label!r} in\n{table}"
         assert all(r["value"] and "skipped" not in r["value"] for r in measured), label

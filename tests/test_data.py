@@ -228,8 +228,7 @@ def test_reopen_in_another_process_maps_the_same_files(tmp_path):
 _KILLED_WRITER = textwrap.dedent(
     """
     import os, signal, sys, torch
-    sys.path.insert(0, sys.argv[3])
-    from test_data import _make_episode
+    from test_data import _make_episode  # run from tests/: python -c puts the cwd on the path
     from dipole_trl.data import DemonstrationWriter
     from dipole_trl.data import writer as wmod
     root, mode = sys.argv[1], sys.argv[2]
@@ -259,13 +258,12 @@ _KILLED_WRITER = textwrap.dedent(
 @pytest.mark.parametrize("mode", ["rows", "commit", "first"])
 def test_killed_writer_leaves_a_valid_dataset_and_resumes(tmp_path, mode):
     root = tmp_path / "ds"
-    env = {**os.environ, "PYTHONPATH": str(REPO / "tests")}
     proc = subprocess.run(
-        [sys.executable, "-c", _KILLED_WRITER, str(root), mode, str(REPO / "tests")],
+        [sys.executable, "-c", _KILLED_WRITER, str(root), mode],
         capture_output=True,
         text=True,
         timeout=120,
-        env=env,
+        cwd=REPO / "tests",
     )
     assert proc.returncode == -9, proc.stderr  # SIGKILL
     committed = 0 if mode == "first" else 2
@@ -565,10 +563,9 @@ def test_reader_maps_the_files_read_only(tmp_path):
 _RANDOM_KILLS = textwrap.dedent(
     """
     import json, os, random, shutil, signal, sys, time
-    sys.path.insert(0, sys.argv[2])
-    from test_data import _make_episode
+    from test_data import _make_episode  # run from tests/: python -c puts the cwd on the path
     from dipole_trl.data import DemonstrationWriter, load_demonstrations
-    base, trials = sys.argv[1], int(sys.argv[3])
+    base, trials = sys.argv[1], int(sys.argv[2])
     rng = random.Random(0)
     report = []
     for trial in range(trials):
@@ -606,10 +603,11 @@ def test_writer_killed_at_random_points_never_loses_committed_episodes(tmp_path)
     """SIGKILL at random moments of a stream of commits, every file of a commit included."""
     trials = 40
     proc = subprocess.run(
-        [sys.executable, "-c", _RANDOM_KILLS, str(tmp_path), str(REPO / "tests"), str(trials)],
+        [sys.executable, "-c", _RANDOM_KILLS, str(tmp_path), str(trials)],
         capture_output=True,
         text=True,
         timeout=300,
+        cwd=REPO / "tests",
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])

@@ -145,7 +145,7 @@ def test_plain_mode_matches_the_policy_on_the_same_history():
         if t % 4 == 0:
             torch.manual_seed(100 + t)
         action = runner.act(td)  # reads rgb, depth, intrinsics, extrinsics, proprio
-        assert torch.equal(runner._history[-1]["points"], frame["point_cloud"])
+        assert torch.equal(runner.executor.history[POINT_CLOUD_KEY][0, -1], frame["point_cloud"])
         if t % 4 == 0:
             obs = TensorDict(
                 {
@@ -261,7 +261,8 @@ def test_runner_from_raw_frames_is_in_lock_step_with_the_collector_evaluation(na
     ours = calls[1:]  # [0]: the warm-up
     assert len(ours) == len(collector) == 2 * steps // 4
     for a, b in zip(collector, ours):
-        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        # the collector hands the policy the env's whole TensorDict: compare what it reads
+        assert set(b.keys(True, True)) == set(policy.in_keys) <= set(a.keys(True, True))
         for key in b.keys(True, True):
             assert torch.equal(a.get(key), b.get(key)), key
     assert mine["successes"] == result["successes"]

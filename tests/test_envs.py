@@ -492,13 +492,13 @@ def test_unseen_region_places_the_main_object_outside_the_training_region(task):
 @pytest.mark.parametrize("task", ["close_box", "stack_cube"])
 def test_blind_replay_of_the_mean_demonstration_mostly_fails(task):
     """Placement is wide enough that replaying the mean demonstration open loop fails."""
-    from dipole_trl.evaluation import Cell, run_suite
+    from dipole_trl.evaluation import EvalCase, run_suite
     from dipole_trl.evaluation.benchmark_table import expert_demonstrations
 
     demos = expert_demonstrations(task, "L0", 12)
     rows = run_suite(
         None,
-        [Cell(task, "L0", "iid", trials=12)],
+        [EvalCase(task, "L0", "iid", trials=12)],
         baselines=["blind"],
         demonstrations=demos,
         num_envs=4,
@@ -545,8 +545,8 @@ def test_thrashing_through_the_action_range_does_not_close_the_lid():
 @pytest.mark.parametrize("task", ALL_TASKS)
 def test_expert_reaches_95_percent_over_50_episodes(task):
     """The docs/benchmark.md criterion, per level and split (minutes: marked slow)."""
-    from dipole_trl.evaluation import make_cells, run_suite
+    from dipole_trl.evaluation import make_cases, run_suite
 
-    cells = make_cells(task, list(LEVELS), splits=list(SPLITS), trials=50)
-    for r in run_suite(None, cells, baselines=["expert"], num_envs=10, progress=False):
+    cases = make_cases(task, list(LEVELS), splits=list(SPLITS), trials=50)
+    for r in run_suite(None, cases, baselines=["expert"], num_envs=10, progress=False):
         assert r["success_rate"] >= 0.95, r

@@ -15,10 +15,8 @@ from tensordict.nn import TensorDictModule
 from dipole_trl import make_policy
 from dipole_trl.envs import make_base_env
 from dipole_trl.evaluation import (
-    HistoryReader,
     blind_replay,
     evaluate,
-    history_key,
     make_eval_env,
     make_policy_env,
     mean_action_sequence,
@@ -26,7 +24,8 @@ from dipole_trl.evaluation import (
     results_table,
 )
 from dipole_trl.evaluation.rollout import _run
-from dipole_trl.keys import POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
+from dipole_trl.executor import EpisodeExecutor
+from dipole_trl.keys import ACTION_CHUNK_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
 
 IMAGE, POINTS, TO, TA = 32, 64, 2, 4
 
@@ -65,6 +64,11 @@ def _make_oracle(n_action_steps: int = TA, calls: list | None = None) -> TensorD
         )
 
     return TensorDictModule(chunk, in_keys=["expert_action"], out_keys=["action_chunk"])
+
+
+def _executor(actor, num_envs: int) -> EpisodeExecutor:
+    """The lockstep loop's executor for ``actor`` on ``num_envs`` sub-envs (plain chunks)."""
+    return EpisodeExecutor(actor, n_obs_steps=TO, n_action_steps=TA, batch_size=num_envs)
 
 
 def _evaluate_oracle(oracle=None, *, num_trials=6, num_envs=3, env_kwargs=None, **kwargs):
@@ -117,40 +121,45 @@ def _expert_episode_actions(seed: int, index: int) -> torch.Tensor:
 
 
 # --------------------------------------------------------------------------- history
-def test_history_pads_at_reset_and_shifts_with_staggered_resets():
+def _expert_rollout(n_obs_steps):
+    """45 expert steps on 2 sub-envs of stream 4, whose first episodes end at different
+    steps (34, 31): sub-envs reset at different steps (auto-reset of ``env.rollout``)."""
     env = make_eval_env(
         "close_box",
         num_envs=2,
-        n_obs_steps=3,
+        n_obs_steps=n_obs_steps,
         image_size=IMAGE,
         num_points=POINTS,
-        seed=4,  # a stream whose first two expert episodes differ in length (34, 31 steps)
+        seed=4,
         expert=True,
-        end_on_success=True,  # episodes end at success: the sub-envs reset at different steps
+        end_on_success=True,
     )
+    actor = TensorDictModule(lambda a: a.clone(), in_keys=["expert_action"], out_keys=["action"])
     try:
-        td = env.reset()
-        for key in (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY):
-            hist = td[history_key(key)]
-            assert hist.shape[:2] == (2, 3) and hist.shape[2:] == td[key].shape[1:]
-            assert (hist == td[key].unsqueeze(1)).all(), "reset history repeats the first frame"
+        reset = env.reset()
         rollout = env.rollout(
-            45,
-            TensorDictModule(lambda a: a.clone(), in_keys=["expert_action"], out_keys=["action"]),
-            break_when_any_done=False,
-            tensordict=td,
-            auto_reset=False,
+            45, actor, break_when_any_done=False, tensordict=reset.clone(), auto_reset=False
         )
     finally:
         env.close()
     done = rollout["next", "done"].squeeze(-1)
     first_done = [int(done[i].nonzero()[0]) for i in range(2)]
     assert first_done[0] != first_done[1], "the test needs sub-envs that reset at different steps"
+    return reset, rollout, first_done
+
+
+def test_history_pads_at_reset_and_shifts_with_staggered_resets():
+    # in-place CatFrames: ("observation", name) [K, To, ...], the current frame last
+    td, rollout, first_done = _expert_rollout(n_obs_steps=3)
+    for key in (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY):
+        hist = td[key]
+        assert hist.shape[:2] == (2, 3)
+        assert (hist == hist[:, -1:]).all(), "reset history repeats the first frame"
     is_init = rollout["is_init"].squeeze(-1)
     assert is_init[:, 0].all() and is_init[0, first_done[0] + 1] and is_init[1, first_done[1] + 1]
     for key in (PROPRIO_KEY, RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY):
-        hist, now = rollout[history_key(key)], rollout[key]
-        assert (hist[:, :, -1] == now).all(), "the last history slot is the current frame"
+        hist = rollout[key]
+        now = hist[:, :, -1]
         for i in range(2):
             for t in range(1, rollout.shape[1]):
                 if is_init[i, t]:
@@ -159,33 +168,40 @@ def test_history_pads_at_reset_and_shifts_with_staggered_resets():
                     assert (hist[i, t, :-1] == hist[i, t - 1, 1:]).all(), f"{key} env {i} step {t}"
     # a new episode really started: its first frame differs from the last one before it
     i, t = 0, first_done[0] + 1
-    assert not torch.equal(rollout[PROPRIO_KEY][i, t], rollout[PROPRIO_KEY][i, t - 1])
+    assert not torch.equal(rollout[PROPRIO_KEY][i, t, -1], rollout[PROPRIO_KEY][i, t - 1, -1])
 
 
 def test_in_place_catframes_holds_through_staggered_resets():
     # TorchRL's CatFrames writing the history at the observation's own key, on a batch
-    # whose sub-envs reset at different steps, gives at every step what the history
-    # layer ("history", name) gives beside the current frame
-    common = dict(
-        num_envs=2, n_obs_steps=3, image_size=IMAGE, num_points=POINTS, seed=4, expert=True
+    # whose sub-envs reset at different steps, gives at every step the last To frames of
+    # the episode (the first repeated after a reset), built here from the current frames
+    # of the same episodes; the evaluation's EpisodeExecutor keeps the same history
+    keys = (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY)
+    _, stacked, _ = _expert_rollout(n_obs_steps=3)
+    _, frames, _ = _expert_rollout(n_obs_steps=None)
+    assert torch.equal(stacked["next", "done"], frames["next", "done"])
+    is_init = frames["is_init"].squeeze(-1)
+    executor = EpisodeExecutor(
+        TensorDictModule(lambda x: x, in_keys=[PROPRIO_KEY], out_keys=["unused"]),
+        n_obs_steps=3,
+        n_action_steps=1,
+        batch_size=2,
+        in_keys=keys,
     )
-    actor = TensorDictModule(lambda a: a.clone(), in_keys=["expert_action"], out_keys=["action"])
-    rollouts = {}
-    for in_place in (False, True):
-        env = make_eval_env("close_box", history_in_place=in_place, **common)
-        try:
-            rollouts[in_place] = env.rollout(45, actor, break_when_any_done=False)
-        finally:
-            env.close()
-    layered, in_place = rollouts[False], rollouts[True]
-    done = layered["next", "done"].squeeze(-1)
-    first_done = [int(done[i].nonzero()[0]) for i in range(2)]
-    assert first_done[0] != first_done[1], "the test needs sub-envs that reset at different steps"
-    assert torch.equal(in_place["next", "done"], layered["next", "done"])
-    for key in (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY):
-        assert in_place[key].shape == layered[history_key(key)].shape == (2, 45, 3, *layered[key].shape[2:])
-        assert torch.equal(in_place[key], layered[history_key(key)]), key
-        assert torch.equal(in_place["next", key], layered["next", history_key(key)]), key
+    for t in range(frames.shape[1]):
+        executor.reset(is_init[:, t])
+        executor.observe(frames[:, t])
+        for key in keys:
+            now = frames[key]
+            expected = []
+            for i in range(2):
+                start = int(is_init[i, : t + 1].nonzero()[-1])  # this episode's first step
+                steps = [max(start, s) for s in range(t - 2, t + 1)]
+                expected.append(now[i, steps])
+            expected = torch.stack(expected)
+            assert stacked[key][:, t].shape == expected.shape == (2, 3, *now.shape[2:])
+            assert torch.equal(stacked[key][:, t], expected), (key, t)
+            assert torch.equal(executor.history[key], expected), (key, t)
 
 
 def test_readme_multistep_actor_wrapper_line_runs_on_a_policy_env():
@@ -213,39 +229,11 @@ def test_readme_multistep_actor_wrapper_line_runs_on_a_policy_env():
     assert not torch.equal(rollout[ACTION_CHUNK_KEY][:, 0], rollout[ACTION_CHUNK_KEY][:, TA])
 
 
-def test_history_reader_maps_keys_and_passes_others():
-    seen = {}
-
-    def policy_fn(proprio, expert):
-        seen["proprio"], seen["expert"] = proprio.shape, expert.shape
-        return proprio[..., -1:, :]
-
-    module = TensorDictModule(
-        policy_fn, in_keys=[PROPRIO_KEY, "expert_action"], out_keys=["action_chunk"]
-    )
-    td = TensorDict(
-        {
-            history_key(PROPRIO_KEY): torch.randn(3, 2, 9),
-            PROPRIO_KEY: torch.randn(3, 9),
-            "expert_action": torch.randn(3, 9),
-        },
-        [3],
-    )
-    out = HistoryReader(module)(td)
-    assert seen == {"proprio": torch.Size([3, 2, 9]), "expert": torch.Size([3, 9])}
-    assert torch.equal(out["action_chunk"], td[history_key(PROPRIO_KEY)][:, -1:])
-    with pytest.raises(KeyError, match="rgb"):
-        HistoryReader(TensorDictModule(lambda x: x, in_keys=[RGB_KEY], out_keys=["action_chunk"]))(
-            td
-        )
-
-
 # --------------------------------------------------------------------------- evaluation
 def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
     env = make_eval_env(
         "close_box",
         num_envs=3,
-        n_obs_steps=TO,
         image_size=IMAGE,
         num_points=POINTS,
         seed=5,
@@ -253,8 +241,7 @@ def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
         max_steps=5,
     )
     try:
-        actor = HistoryReader(_make_oracle())
-        counter = _run(env, actor, num_trials=7, n_action_steps=TA, desc="", progress=False)
+        counter = _run(env, _executor(_make_oracle(), 3), num_trials=7, desc="", progress=False)
     finally:
         env.close()
     assert sorted(counter.success) == list(range(7))
@@ -265,7 +252,6 @@ def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
     env = make_eval_env(
         "close_box",
         num_envs=2,
-        n_obs_steps=TO,
         image_size=IMAGE,
         num_points=POINTS,
         seed=5,
@@ -274,9 +260,8 @@ def test_episodes_of_sub_envs_are_disjoint_and_counted_once():
     )
     try:
         env.reset()
-        actor = HistoryReader(_make_oracle())
         with pytest.raises(RuntimeError, match="episode 0 was expected"):
-            _run(env, actor, num_trials=2, n_action_steps=TA, desc="", progress=False)
+            _run(env, _executor(_make_oracle(), 2), num_trials=2, desc="", progress=False)
     finally:
         env.close()
 
@@ -296,7 +281,6 @@ def _oracle_counter(num_envs: int, end_on_success: bool, calls: list, num_trials
     env = make_eval_env(
         "close_box",
         num_envs=num_envs,
-        n_obs_steps=TO,
         image_size=IMAGE,
         num_points=POINTS,
         seed=10_002,  # a stream whose episodes end at different steps
@@ -304,8 +288,8 @@ def _oracle_counter(num_envs: int, end_on_success: bool, calls: list, num_trials
         end_on_success=end_on_success,
     )
     try:
-        actor = HistoryReader(_make_oracle(calls=calls))
-        return _run(env, actor, num_trials=num_trials, n_action_steps=TA, desc="", progress=False)
+        executor = _executor(_make_oracle(calls=calls), num_envs)
+        return _run(env, executor, num_trials=num_trials, desc="", progress=False)
     finally:
         env.close()
 
@@ -329,8 +313,57 @@ def test_batch_stays_full_through_resets_at_different_steps():
         assert counters[other].success == early.success, other
         assert counters[other].length == early.length, other
     assert sorted(early.success) == list(range(6)) and early.index_seen == {k: k for k in range(6)}
+    # the episodes as the evaluation played them before its loop ran on EpisodeExecutor
+    assert early.length == {0: 43, 1: 44, 2: 37, 3: 41, 4: 39, 5: 45} and all(
+        early.success.values()
+    )
     # ending at success makes fewer calls than playing every episode to the time limit
     assert len(calls[3, True]) < len(calls[3, False])
+
+
+def _recorded_evaluation(name="dipole", **kwargs):
+    """``evaluate`` of a tiny untrained policy (weights of seed 0) and every chunk it chose."""
+    torch.manual_seed(0)
+    policy = _make_tiny_policy(name)
+    chunks = []
+    forward = policy.forward
+
+    def record(td):
+        out = forward(td)
+        chunks.append(out[ACTION_CHUNK_KEY].clone())
+        return out
+
+    policy.forward = record
+    result = evaluate(policy, task="close_box", seed=1, progress=False, **kwargs)
+    return result, chunks
+
+
+def test_evaluation_actions_are_those_pinned_before_the_episode_executor():
+    # numbers of the lockstep loop as it was before EpisodeExecutor (the history layer
+    # ("history", name) of the eval env, HistoryReader): episodes 0 and 2 on sub-env 0,
+    # episode 1 on sub-env 1, whose later rows are a parked sub-env's (not pinned)
+    result, chunks = _recorded_evaluation(num_trials=3, num_envs=2, max_steps=12)
+    assert (result["trials"], result["successes"], result["mean_episode_length"]) == (3, 0, 12)
+    assert len(chunks) == 6 and {c.shape for c in chunks} == {(2, TA, 9)}
+    first = [0.757189, -1.0, -0.975937, -0.992732, 1.0, 0.818698, 0.918368, -0.118029, -0.67799]
+    assert torch.allclose(chunks[0][0, 0], torch.tensor(first), atol=1e-4)
+    sub_env_0 = torch.stack([c[0] for c in chunks]).double()
+    sub_env_1 = torch.stack([c[1] for c in chunks[:3]]).double()
+    assert math.isclose(sub_env_0.sum().item(), -2.9858164275065064, abs_tol=1e-3)
+    assert math.isclose(sub_env_0.abs().sum().item(), 159.3428851654753, abs_tol=1e-3)
+    assert math.isclose(sub_env_1.sum().item(), 4.014774639625102, abs_tol=1e-3)
+    assert math.isclose(sub_env_1.abs().sum().item(), 80.05064091505483, abs_tol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("name", "successes", "length"), [("dipole", 3, 66.4), ("pc_dp3", 1, 76.8)]
+)
+def test_evaluation_successes_are_those_pinned_before_the_episode_executor(name, successes, length):
+    # whole episodes of two untrained smoke-sized policies (13-18 s each on 2 cores), as
+    # the lockstep loop counted them before EpisodeExecutor: episodes that end at a
+    # success inside a chunk, parked sub-envs, restarts at boundaries
+    result, _ = _recorded_evaluation(name, num_trials=5, num_envs=2)
+    assert (result["successes"], result["mean_episode_length"]) == (successes, length)
 
 
 def test_ending_at_success_counts_what_playing_to_the_limit_counts():

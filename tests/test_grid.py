@@ -85,9 +85,9 @@ def test_bad_names_refused_before_anything_runs(tmp_path, capsys):
 
 
 def test_mismatched_grid_config_refused(tmp_path):
-    from dipole_trl.experiments.grid import Cell, GridConfig, GridError, load_or_create_grid
+    from dipole_trl.experiments.grid import GridCell, GridConfig, GridError, load_or_create_grid
 
-    cell = Cell("dipole", "close_box", "L0", 42)
+    cell = GridCell("dipole", "close_box", "L0", 42)
     load_or_create_grid(tmp_path, GridConfig("smoke", ("--eval-trials", "4")), [cell])
     stored = json.loads((tmp_path / "grid.json").read_text())
     assert stored["preset"] == "smoke" and stored["cells"] == [
@@ -101,15 +101,15 @@ def test_mismatched_grid_config_refused(tmp_path):
     load_or_create_grid(
         tmp_path,
         GridConfig("smoke", ("--eval-trials", "4")),
-        [Cell("pc_dp3", "close_box", "L0", 42)],
+        [GridCell("pc_dp3", "close_box", "L0", 42)],
     )
     assert len(json.loads((tmp_path / "grid.json").read_text())["cells"]) == 2
 
 
 def test_mismatched_grid_config_refused_by_the_command(tmp_path, capsys):
-    from dipole_trl.experiments.grid import Cell, GridConfig, load_or_create_grid, main
+    from dipole_trl.experiments.grid import GridCell, GridConfig, load_or_create_grid, main
 
-    load_or_create_grid(tmp_path, GridConfig("smoke"), [Cell("dipole", "close_box", "L0", 42)])
+    load_or_create_grid(tmp_path, GridConfig("smoke"), [GridCell("dipole", "close_box", "L0", 42)])
     argv = ["--models", "dipole", "--tasks", "close_box", "--levels", "L0", "--preset", "smoke"]
     assert main([*argv, "--out", str(tmp_path), "--", "--eval-trials", "4"]) == 2
     err = capsys.readouterr().err
@@ -119,9 +119,9 @@ def test_mismatched_grid_config_refused_by_the_command(tmp_path, capsys):
 
 def test_cell_is_done_reads_results(tmp_path):
     from dipole_trl.evaluation import write_results
-    from dipole_trl.experiments.grid import Cell, cell_is_done
+    from dipole_trl.experiments.grid import GridCell, cell_is_done
 
-    cell = Cell("dipole", "close_box", "L0", 42)
+    cell = GridCell("dipole", "close_box", "L0", 42)
     path = cell.directory(tmp_path) / "results.json"
     run = dict(model="dipole", task="close_box", level="L0", seed=42, pretrained=None)
     assert not cell_is_done(cell, tmp_path, "smoke")

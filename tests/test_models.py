@@ -9,13 +9,21 @@ import torch
 from _policy_utils import make_obs
 from torch import nn
 
-from dipole_trl import DiffusionLoss, EMA, PolicyConfig, make_lr_scheduler, make_optimizer, make_policy
-from dipole_trl import models
+from dipole_trl import (
+    EMA,
+    DiffusionLoss,
+    PolicyConfig,
+    make_lr_scheduler,
+    make_optimizer,
+    make_policy,
+    models,
+)
 from dipole_trl.config import MODEL_NAMES, ConfigError
 from dipole_trl.experiments.tables import display_name
 from dipole_trl.models import ModelSpec, model_names, model_spec, register_model, registered
 from dipole_trl.modules.condition import ObservationEncoder
 from dipole_trl.modules.encoders import ProprioEncoder
+from dipole_trl.train import update
 
 
 # ---------------------------------------------------------------- a model of this test alone
@@ -61,18 +69,19 @@ def test_a_model_registered_in_one_place_builds_and_trains_one_step():
         policy = make_policy("toy_mean_points", action_dim=9, proprio_dim=9, **SMALL)
         assert isinstance(policy.obs_encoder.point_encoder, _MeanPointEncoder)
         assert policy.global_cond_dim == 3 * (16 + 64)
-        # one training step through the package's training parts (loss, optimizer,
-        # schedule, EMA), as the recipe takes it
+        # one training step through the recipe's own step (dipole_trl.train.update: loss,
+        # optimizer, schedule, EMA)
         loss_fn = DiffusionLoss(policy)
         optimizer = make_optimizer(policy, lr=1e-3)
         scheduler = make_lr_scheduler(optimizer, num_training_steps=10, num_warmup_steps=0)
         ema = EMA(policy)
         before = policy.obs_encoder.point_encoder.proj.weight.detach().clone()
         batch = make_obs((4,))
-        loss = loss_fn(batch)["loss_diffusion"]
-        loss.backward()
-        optimizer.step(), scheduler.step(), ema.update(policy)
-        assert torch.isfinite(loss)
+        loss, norms = update(
+            policy, batch, micro_loss=lambda b: loss_fn(b)["loss_diffusion"],
+            optimizer=optimizer, scheduler=scheduler, ema=ema, grad_norms=True,
+        )  # fmt: skip
+        assert torch.isfinite(loss) and norms["point_encoder"] > 0
         assert not torch.equal(policy.obs_encoder.point_encoder.proj.weight, before)
         chunk = policy.eval()(batch.exclude("action"))["action_chunk"]
         assert chunk.shape == (4, 4, 9)
@@ -107,3 +116,107 @@ def test_every_builtin_model_is_one_entry_with_its_paper_name():
 def test_docstring_examples_run():
     failed, attempted = doctest.testmod(models, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert attempted > 0 and failed == 0
+
+
+# ------------------------------------------------- a model published as an entry point
+_PLUGIN = '''
+"""A model package of its own: one ModelSpec, published as a dipole_trl.models entry point."""
+from torch import nn
+
+from dipole_trl.models import ModelSpec
+from dipole_trl.modules.condition import ObservationEncoder
+from dipole_trl.modules.encoders import ProprioEncoder
+
+
+class MeanPoints(nn.Module):
+    def __init__(self, out_dim):
+        super().__init__()
+        self.proj, self.out_dim = nn.Linear(3, out_dim), out_dim
+
+    def forward(self, points):
+        return self.proj(points).mean(-2)
+
+
+def build(cfg):
+    return ObservationEncoder(
+        ProprioEncoder(cfg.proprio_dim, cfg.proprio_feature_dim),
+        point_encoder=MeanPoints(cfg.point_feature_dim),
+    )
+
+
+SPEC = ModelSpec("plugin_mean_points", "Plugin mean-pooled points", build, points=True,
+                 point_encoder="mean", defaults={"point_feature_dim": 16}, table_order=56)
+'''
+
+
+def _publish_plugin(root):
+    """The package and its installed metadata, as ``pip install`` would leave them."""
+    (root / "toy_model_plugin.py").write_text(_PLUGIN)
+    info = root / "toy_model_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-model-plugin\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[dipole_trl.models]\nplugin_mean_points = toy_model_plugin:SPEC\n"
+    )
+
+
+@pytest.fixture
+def plugin_on_path(tmp_path, monkeypatch):
+    _publish_plugin(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(models, "_plugins_loaded", False)
+    monkeypatch.setattr(models, "_FROM_ENTRY_POINTS", [])
+    yield tmp_path
+    models._REGISTRY.pop("plugin_mean_points", None)
+
+
+def test_an_entry_point_model_is_registered_on_first_lookup(plugin_on_path):
+    assert "plugin_mean_points" not in models._REGISTRY
+    policy = make_policy("plugin_mean_points", action_dim=9, proprio_dim=9, **SMALL)
+    assert type(policy.obs_encoder.point_encoder).__name__ == "MeanPoints"
+    assert "plugin_mean_points" in models.process_wide_model_names()
+    assert display_name("plugin_mean_points") == "Plugin mean-pooled points"
+
+
+def test_the_grid_accepts_an_entry_point_and_refuses_a_model_of_this_process_only(plugin_on_path):
+    from dipole_trl.experiments.grid import GridError, check_names
+
+    check_names(["plugin_mean_points"], ["close_box"], ["L0"], [42])
+    with registered(TOY):
+        with pytest.raises(GridError, match="'toy_mean_points' is registered in this process only"):
+            check_names(["toy_mean_points"], ["close_box"], ["L0"], [42])
+
+
+def test_an_entry_point_that_is_no_model_spec_is_refused_by_name(tmp_path, monkeypatch):
+    _publish_plugin(tmp_path)
+    (tmp_path / "toy_model_plugin-0.1.dist-info" / "entry_points.txt").write_text(
+        "[dipole_trl.models]\nplugin_mean_points = toy_model_plugin:build\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(models, "_plugins_loaded", False)
+    with pytest.raises(TypeError, match="entry point plugin_mean_points = 'toy_model_plugin:build'.*got function, expected a ModelSpec"):
+        model_names()
+
+
+@pytest.mark.slow
+def test_an_entry_point_model_trains_and_evaluates_as_a_grid_cell(tmp_path):
+    """The grid's cell is a new process: it finds the model through the entry point alone."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    plugin = tmp_path / "site"
+    plugin.mkdir()
+    _publish_plugin(plugin)
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+           "PYTHONPATH": os.pathsep.join([str(plugin), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    cmd = [sys.executable, "-m", "dipole_trl.experiments.grid", "--models", "plugin_mean_points",
+           "--tasks", "close_box", "--levels", "L0", "--seeds", "42", "--preset", "smoke",
+           "--out", str(tmp_path / "grid"), "--", "--eval-trials", "2"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads((tmp_path / "grid" / "plugin_mean_points" / "close_box-L0" / "seed42"
+                          / "results.json").read_text())
+    assert results["model"] == "plugin_mean_points"
+    assert {row["split"] for row in results["rows"]} >= {"iid", "ood"}

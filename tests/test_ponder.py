@@ -17,11 +17,11 @@ pytest.importorskip("spconv")
 from dipole_trl import keys, make_policy  # noqa: E402
 from dipole_trl.data import load_demonstrations, read_metadata  # noqa: E402
 from dipole_trl.data.generate import generate  # noqa: E402
+from dipole_trl.geometry import back_project  # noqa: E402
 from dipole_trl.modules.baselines import pretrained_from  # noqa: E402
 from dipole_trl.modules.ponder import PonderV2Renderer, sample_rays  # noqa: E402
 from dipole_trl.pretrain import load_pretrained_encoder  # noqa: E402
 from dipole_trl.pretrain.ponderv2 import _KEYS, pretrain_ponderv2  # noqa: E402
-from dipole_trl.transforms.point_cloud import back_project  # noqa: E402
 
 IMAGE, POINTS = 32, 64
 SMOKE = dict(

@@ -1,5 +1,5 @@
-"""The training job as a user runs it: subprocesses of recipes/offline_dipole.py and
-``python -m dipole_trl.train``, and ``dipole_trl.train.train`` from Python; smoke preset."""
+"""The training job as a user runs it: subprocesses of ``python -m dipole_trl.train`` and of
+recipes/offline_dipole.py, and ``dipole_trl.train.train`` from Python; smoke preset."""
 
 import csv
 import json
@@ -33,10 +33,10 @@ def _run(*args, cwd=None, check=True, module=None, env=None):
     return proc
 
 
-def _smoke(out, data_dir, *extra, check=True, env=None):
-    """The recipe's smoke preset into ``out``, demonstrations from ``data_dir``."""
+def _smoke(out, data_dir, *extra, check=True, env=None, recipe=False):
+    """The job's (or the recipe's) smoke preset into ``out``, demonstrations from ``data_dir``."""
     return _run(
-        RECIPE,
+        *([RECIPE] if recipe else []),
         "--preset",
         "smoke",
         "--out",
@@ -46,6 +46,7 @@ def _smoke(out, data_dir, *extra, check=True, env=None):
         *extra,
         check=check,
         env=env,
+        module=None if recipe else "dipole_trl.train",
     )
 
 
@@ -147,12 +148,12 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     for r in results:
         assert same(r) == recipe_rows[r["policy"]], r["policy"]
     # and the benchmark table's rule: blind replay of the demonstration stream's expert
-    from dipole_trl.evaluation import Cell, run_suite
+    from dipole_trl.evaluation import EvalCase, run_suite
     from dipole_trl.evaluation.benchmark_table import expert_demonstrations
 
     table = run_suite(
         None,
-        [Cell("close_box", "L0", "ood", trials=2)],
+        [EvalCase("close_box", "L0", "ood", trials=2)],
         baselines=["blind"],
         demonstrations=expert_demonstrations("close_box", "L0", 3, seed=42),
         num_envs=2,
@@ -188,7 +189,8 @@ def test_ddp_two_cpu_ranks_stay_in_sync(uninterrupted, data_dir, tmp_path):
     out = tmp_path / "ddp"
     _run(
         "--nproc_per_node=2",
-        RECIPE,
+        "-m",
+        "dipole_trl.train",
         "--preset",
         "smoke",
         "--out",
@@ -231,7 +233,7 @@ def test_sigterm_is_reported_on_stderr(uninterrupted, data_dir, tmp_path):
 
     out = tmp_path / "terminated"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, str(RECIPE), "--preset", "smoke", "--out", str(out)]
+    cmd = [sys.executable, "-m", "dipole_trl.train", "--preset", "smoke", "--out", str(out)]
     proc = subprocess.Popen(
         [*cmd, "--data-dir", str(data_dir)], stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT
     )
@@ -242,7 +244,7 @@ def test_sigterm_is_reported_on_stderr(uninterrupted, data_dir, tmp_path):
     proc.send_signal(signal.SIGTERM)  # a scheduler's preemption, during training or evaluation
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM
-    assert "offline_dipole: stopped by signal SIGTERM; --resume continues" in stderr
+    assert "dipole_trl.train: stopped by signal SIGTERM; --resume continues" in stderr
     assert not (out / "results.json").exists()
 
 
@@ -254,6 +256,7 @@ def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):
     assert len(runs) == 1 and runs[0].stat().st_size > 0
 
 
+@pytest.mark.slow  # 20-31 s on 2 cores
 def test_bf16_training_runs_and_is_recorded(uninterrupted, data_dir, tmp_path):
     out = tmp_path / "bf16"
     _smoke(out, data_dir, "--skip-eval", "--precision", "bf16")
@@ -312,6 +315,7 @@ def test_eval_splits_limit_the_evaluated_splits(data_dir, tmp_path):
     assert bad.returncode != 0 and "eval-splits" in bad.stderr
 
 
+@pytest.mark.slow  # 20-31 s on 2 cores
 def test_dart_noise_reaches_the_demonstrations_and_the_results(data_dir, tmp_path):
     out = tmp_path / "dart"
     _smoke(out, data_dir, "--num-epochs", "1", "--eval-splits", "iid", "--no-eval-masked",
@@ -323,6 +327,7 @@ def test_dart_noise_reaches_the_demonstrations_and_the_results(data_dir, tmp_pat
     assert (config["dart_noise"], config["dart_steps"]) == (0.005, 8)
 
 
+@pytest.mark.slow  # 20-31 s on 2 cores
 def test_a_pretrained_multimae_encoder_reaches_the_run_and_is_recorded(data_dir, tmp_path):
     from dipole_trl.checkpoint import load_policy
     from dipole_trl.modules.baselines import pretrained_from
@@ -362,11 +367,44 @@ def test_a_pretrained_multimae_encoder_reaches_the_run_and_is_recorded(data_dir,
     assert pretrained_from(load_policy(out / "checkpoint.pt")) == str(ckpt)
 
 
-def test_the_package_job_is_the_recipes_job(uninterrupted, data_dir, tmp_path):
-    # python -m dipole_trl.train parses the same flags and names the same errors
+def test_the_recipe_trains_what_the_job_trains(uninterrupted, data_dir, tmp_path):
+    """recipes/offline_dipole.py, read top to bottom, is python -m dipole_trl.train: the
+    same loss at every step and the same weights, then the job's evaluation."""
+    from dipole_trl.checkpoint import load_checkpoint
+
+    out = tmp_path / "recipe"
+    _smoke(out, data_dir, "--eval-splits", "iid", recipe=True)
+    assert _losses(out) == _losses(uninterrupted)  # exactly, every step
+    mine, job = load_checkpoint(out / "checkpoint.pt"), load_checkpoint(uninterrupted / "checkpoint.pt")
+    assert mine["step"] == job["step"] == 10 and mine["policy"] == job["policy"]
+    for part in ("model", "ema", "optimizer"):  # bit for bit
+        torch.testing.assert_close(mine[part], job[part], rtol=0, atol=0)
+    summary = json.loads((out / "train_summary.json").read_text())
+    assert summary == json.loads((uninterrupted / "train_summary.json").read_text())
+    report = json.loads((out / "results.json").read_text())
+    assert report["format"] == "dipole_trl.results" and report["train"] == summary
+    assert {(r["policy"], r["split"], r["masked"]) for r in report["rows"]} == {
+        ("trained", "iid", None), ("trained", "iid", "rgb"), ("trained", "iid", "point_cloud"),
+        ("untrained", "iid", None), ("blind", "iid", None),
+    }  # fmt: skip
+    assert "| close_box | L0 | iid | dipole | none |" in (out / "results.md").read_text()
+
+
+def test_the_recipe_leaves_resume_and_ddp_to_the_job(data_dir, tmp_path):
+    out = tmp_path / "refused"
+    proc = _smoke(out, data_dir, "--resume", check=False, recipe=True)
+    assert proc.returncode != 0 and "python -m dipole_trl.train resumes" in proc.stderr
+    proc = _smoke(out, data_dir, check=False, recipe=True, env={"WORLD_SIZE": "2", "RANK": "0"})
+    assert proc.returncode != 0 and "WORLD_SIZE is 2 (a torchrun launch)" in proc.stderr
+    assert "torchrun --nproc_per_node=N -m dipole_trl.train" in proc.stderr
+    assert not out.exists()  # refused before any work
+
+
+def test_train_from_python_is_the_command_lines_job(uninterrupted, data_dir, tmp_path):
+    # python -m dipole_trl.train parses the same flags as the recipe and names the same errors
     proc = _run("--preset", "fast", module="dipole_trl.train", check=False)
     assert proc.returncode != 0 and "--preset: got 'fast', expected one of" in proc.stderr
-    # and train(cfg) from Python trains exactly what the recipe trained
+    # and train(cfg) from Python trains exactly what the command line trained
     from dipole_trl.run_config import preset_config
     from dipole_trl.train import train
 

@@ -1,4 +1,4 @@
-"""The evaluation suite: cells -> rows, baselines once per scene, the one seed rule."""
+"""The evaluation suite: cases -> rows, baselines once per scene, the one seed rule."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ from dipole_trl.envs import make_base_env
 from dipole_trl.envs.core import episode_seed_of
 from dipole_trl.evaluation import (
     EVAL_SEED,
-    Cell,
+    EvalCase,
     eval_stream,
     evaluate,
-    make_cells,
+    make_cases,
     read_results,
     run_suite,
     write_results,
@@ -75,11 +75,11 @@ def test_a_seed_outside_the_rule_is_refused():
 # ---------------------------------------------------------------------- the suite
 def test_suite_rows_baselines_once_per_scene_and_on_the_policy_device():
     policy, untrained = _tiny(), _tiny()
-    cells = make_cells("close_box", "L0", splits=["iid"], masked=["none", "rgb"], trials=2)
+    cases = make_cases("close_box", "L0", splits=["iid"], masked=["none", "rgb"], trials=2)
     still = torch.tensor([[0.0, -0.12, 1.1, 1, 0, 0, 0, 0.04, 0.04]]).expand(5, 9)
     rows = run_suite(
         policy,
-        cells,
+        cases,
         seed=3,
         baselines=["untrained", "blind", "expert"],
         untrained=untrained,
@@ -99,7 +99,7 @@ def test_suite_rows_baselines_once_per_scene_and_on_the_policy_device():
         assert (r["task"], r["level"], r["split"], r["trials"]) == ("close_box", "L0", "iid", 2)
         assert r["stream"] == eval_stream(3) and r["success_rate"] == r["successes"] / 2
     assert rows[0]["model"] == "dipole" and rows[3]["model"] is None
-    # the same cell and seed give the same row as evaluate() on that stream
+    # the same case and seed give the same row as evaluate() on that stream
     again = evaluate(
         policy,
         task="close_box",
@@ -115,10 +115,10 @@ def test_suite_rows_baselines_once_per_scene_and_on_the_policy_device():
 
 
 def test_the_expert_baseline_succeeds_and_blind_replay_of_a_still_arm_does_not():
-    cells = [Cell("close_box", "L0", split, trials=4) for split in ("iid", "ood")]
+    cases = [EvalCase("close_box", "L0", split, trials=4) for split in ("iid", "ood")]
     still = torch.tensor([[0.0, -0.12, 1.1, 1, 0, 0, 0, 0.04, 0.04]]).expand(5, 9)
     rows = run_suite(
-        None, cells, baselines=["expert", "blind"], demonstrations=still, num_envs=2, progress=False
+        None, cases, baselines=["expert", "blind"], demonstrations=still, num_envs=2, progress=False
     )
     rate = {(r["split"], r["policy"]): r["success_rate"] for r in rows}
     assert rate[("iid", "expert")] == rate[("ood", "expert")] == 1.0
@@ -129,7 +129,7 @@ def test_the_benchmark_table_rows_are_the_suites_rows():
     rows = table_rows("close_box", "L0", 3, seed=5)
     direct = run_suite(
         None,
-        [Cell("close_box", "L0", s, trials=3) for s in ("iid", "ood")],
+        [EvalCase("close_box", "L0", s, trials=3) for s in ("iid", "ood")],
         seed=5,
         baselines=["expert", "blind"],
         progress=False,
@@ -183,16 +183,16 @@ def test_results_carry_the_benchmark_version_of_their_suite(tmp_path, monkeypatc
 
 
 def test_baseline_trials_cap_only_the_baseline_rows():
-    cells = [Cell("close_box", "L0", "iid", trials=4)]
-    full = run_suite(None, cells, baselines=["expert"], num_envs=2, progress=False)
+    cases = [EvalCase("close_box", "L0", "iid", trials=4)]
+    full = run_suite(None, cases, baselines=["expert"], num_envs=2, progress=False)
     capped = run_suite(
-        None, cells, baselines=["expert"], num_envs=2, progress=False, baseline_trials=2
+        None, cases, baselines=["expert"], num_envs=2, progress=False, baseline_trials=2
     )
     assert full[0]["trials"] == 4 and capped[0]["trials"] == 2
     policy = _tiny()
     rows = run_suite(
         policy,
-        cells,
+        cases,
         baselines=["untrained"],
         untrained=_tiny(),
         num_envs=2,
@@ -203,4 +203,4 @@ def test_baseline_trials_cap_only_the_baseline_rows():
     assert [(r["policy"], r["trials"]) for r in rows] == [("trained", 4), ("untrained", 2)]
     assert rows[0]["diverged"] == 0
     with pytest.raises(ValueError, match="baseline_trials: got 0"):
-        run_suite(None, cells, baselines=["expert"], baseline_trials=0)
+        run_suite(None, cases, baselines=["expert"], baseline_trials=0)

@@ -314,7 +314,7 @@ def test_command_refuses_mixed_presets_naming_the_field(grid, tmp_path):
 def test_reads_what_the_evaluation_suite_writes(tmp_path):
     # the suite's own writer and row layout: task / level / model in each row, an expert
     # row, a "both" masking, a blind row from blind_replay's dict
-    from dipole_trl.evaluation.suite import write_results
+    from dipole_trl.results_schema import write_results
 
     def row(policy, split, s, n=20, masked=None, model="dipole"):
         return {

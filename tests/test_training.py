@@ -132,7 +132,11 @@ def _steps(policy, batch, *, optimized: bool, n: int, bf16: bool) -> list[float]
     return losses
 
 
-@pytest.mark.parametrize("bf16", [False, True], ids=["fp32", "bf16"])
+@pytest.mark.parametrize(
+    "bf16",
+    [False, pytest.param(True, marks=pytest.mark.slow)],  # bf16: ~30 s where the CPU emulates it
+    ids=["fp32", "bf16"],
+)
 def test_optimized_step_is_the_plain_step_within_rounding(bf16):
     # channels-last ResNet, fused AdamW and the foreach EMA copy change the memory layout
     # and the kernels, not the math: same initial weights, same batch, same noise draws

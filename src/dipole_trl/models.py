@@ -12,6 +12,16 @@ nothing else lists models. A new model is one :func:`register_model` call::
                              defaults={"point_feature_dim": 32}, build_encoder=my_builder))
     make_policy("my_model", action_dim=9, proprio_dim=9)
 
+A model that must reach other processes (the grid's cells, ``torchrun`` ranks, an
+evaluation of its checkpoint) is published as an entry point of the group
+:data:`ENTRY_POINT_GROUP` in its package's metadata, naming the :class:`ModelSpec`::
+
+    [project.entry-points."dipole_trl.models"]
+    my_model = "my_package.models:MY_MODEL"
+
+The registry loads that group the first time a name is looked up or listed, in every
+process, so ``python -m dipole_trl.train --model my_model`` and the grid accept it.
+
 Model-dependent fields (:data:`MODEL_FIELDS`) default to ``None`` in the config; the
 entry's ``defaults`` fill them, its ``fixed`` values are the only ones accepted, and a
 field in neither is refused (the model has no such option).
@@ -30,6 +40,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any, Literal
 
 from dipole_trl.modules.baselines import build_observation_encoder
@@ -42,10 +53,12 @@ if TYPE_CHECKING:  # the config reads this module; the builders only take one
 
 __all__ = [
     "BUILTIN_MODEL_NAMES",
+    "ENTRY_POINT_GROUP",
     "MODEL_FIELDS",
     "ModelSpec",
     "model_names",
     "model_spec",
+    "process_wide_model_names",
     "register_model",
     "registered",
     "unregister_model",
@@ -177,6 +190,34 @@ _ATTENTION = {"fusion_dim": 256, "num_heads": 8}
 
 _REGISTRY: dict[str, ModelSpec] = {}
 
+#: The entry-point group whose entries name a :class:`ModelSpec` each (``name = "module:SPEC"``).
+ENTRY_POINT_GROUP = "dipole_trl.models"
+_plugins_loaded = False
+_FROM_ENTRY_POINTS: list[str] = []
+
+
+def _load_entry_points() -> None:
+    """Registers every :data:`ENTRY_POINT_GROUP` entry once per process.
+
+    Raises:
+        TypeError: an entry that names something other than a ModelSpec.
+        ValueError: an entry whose spec carries another name than the entry's.
+    """
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True  # before loading: an entry's module may import this one
+    for entry in entry_points(group=ENTRY_POINT_GROUP):
+        spec = entry.load()
+        where = f"entry point {entry.name} = {entry.value!r} (group {ENTRY_POINT_GROUP!r})"
+        if not isinstance(spec, ModelSpec):
+            raise TypeError(f"{where}: got {type(spec).__name__}, expected a ModelSpec")
+        if spec.name != entry.name:
+            raise ValueError(f"{where}: the ModelSpec is named {spec.name!r}, expected {entry.name!r}")
+        if _REGISTRY.get(spec.name) is not spec:  # its module may have registered it on import
+            register_model(spec)
+        _FROM_ENTRY_POINTS.append(spec.name)
+
 
 def register_model(spec: ModelSpec) -> ModelSpec:
     """Adds ``spec`` to the registry; a name already there is refused.
@@ -217,13 +258,31 @@ def model_spec(name: str) -> ModelSpec:
     """
     spec = _REGISTRY.get(name)
     if spec is None:
+        _load_entry_points()
+        spec = _REGISTRY.get(name)
+    if spec is None:
         raise ValueError(f"model: got {name!r}, expected one of {list(model_names())}")
     return spec
 
 
 def model_names() -> tuple[str, ...]:
-    """The registered names, in table order."""
-    return tuple(sorted(_REGISTRY, key=lambda n: (_REGISTRY[n].table_order, n)))
+    """The registered names (entry points included), in table order."""
+    _load_entry_points()
+    return _in_table_order(_REGISTRY)
+
+
+def process_wide_model_names() -> tuple[str, ...]:
+    """The names a new process sees too: the built-in models and the entry points.
+
+    A model registered by :func:`register_model` in this process only is not among them:
+    the grid's cells and ``torchrun`` ranks would not know it.
+    """
+    _load_entry_points()
+    return tuple(n for n in model_names() if n in BUILTIN_MODEL_NAMES or n in _FROM_ENTRY_POINTS)
+
+
+def _in_table_order(names: Mapping[str, ModelSpec]) -> tuple[str, ...]:
+    return tuple(sorted(names, key=lambda n: (names[n].table_order, n)))
 
 
 def _builtin(name: str, display_name: str, order: int, **kwargs: Any) -> None:
@@ -280,5 +339,5 @@ _builtin(
 )
 
 #: The models this package ships (a snapshot; :func:`model_names` sees registrations too).
-BUILTIN_MODEL_NAMES: tuple[str, ...] = model_names()
+BUILTIN_MODEL_NAMES: tuple[str, ...] = _in_table_order(_REGISTRY)  # before any entry point
 del _builtin, _dipole

@@ -271,7 +271,8 @@ PRESETS: dict[str, tuple[dict, dict]] = {
             # one dropout draw per sample: 8 / 20 IID against 3 / 20 per batch (docs/results.md)
             dropout_granularity="sample",
             # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
-            # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100 (bench/bench_chunks.py)
+            # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100
+            # (python -m dipole_trl.diagnostics.chunks)
             sampler="ddpm",
             num_inference_steps=100,
             # no random crop: 56 px crops gave 66 / 100 IID, 58 OOD against 74 / 46 (docs/results.md)

@@ -26,7 +26,10 @@ Usage::
     # evaluate any saved checkpoint on any task, level and split
     python recipes/evaluate_checkpoint.py runs/quick/checkpoint.pt --task close_box --split ood
 
-``recipes/offline_dipole.py`` runs the same job with the same flags. The default preset
+``recipes/offline_dipole.py`` is this job read top to bottom: the same flags and the same
+steps (:func:`start_run`, :func:`demonstrations`, :func:`make_demo_buffer`,
+:func:`make_run_policy`, :func:`make_run_optimizer`, :func:`update`, :func:`evaluate`, ...),
+hence the same weights, without resume, periodic checkpoints or DDP. The default preset
 is ``quick``. Every field of :class:`~dipole_trl.run_config.TrainConfig` and of the
 policy's :class:`~dipole_trl.config.PolicyConfig` is a flag (``--model``, ``--down-dims
 64 128 256``, ``--no-eval-masked``; ``--help`` lists them); ``--preset`` sets several at
@@ -76,11 +79,12 @@ from dipole_trl.config import ConfigError, PolicyConfig
 from dipole_trl.data import DemonstrationBuffer
 from dipole_trl.data.demos import ensure_demonstrations
 from dipole_trl.envs import LEVELS, task_class
-from dipole_trl.evaluation import make_cells, plot_success, results_table, run_suite, write_results
+from dipole_trl.evaluation import make_cases, plot_success, results_table, run_suite
 from dipole_trl.keys import ACTION_KEY, PROPRIO_KEY
 from dipole_trl.modules.baselines import pretrained_from
 from dipole_trl.objectives import DiffusionLoss
 from dipole_trl.pretrain import load_pretrained_encoder
+from dipole_trl.results_schema import read_results, write_results
 from dipole_trl.run_config import PRESETS, TrainConfig, check_resume, preset_config
 from dipole_trl.runtime import (
     resolve_device,
@@ -98,13 +102,35 @@ from dipole_trl.training import (
     make_optimizer,
 )
 
-__all__ = ["PRESETS", "TrainConfig", "main", "parse_config", "train"]
+__all__ = [
+    "PRESETS",
+    "DivergenceGuard",
+    "Run",
+    "TrainConfig",
+    "demonstrations",
+    "evaluate",
+    "main",
+    "make_demo_buffer",
+    "make_micro_loss",
+    "make_run_optimizer",
+    "make_run_policy",
+    "parse_config",
+    "prepare_out",
+    "save_run_checkpoint",
+    "start_run",
+    "train",
+    "update",
+    "write_train_summary",
+]
 
 
-def parse_config(argv: Sequence[str] | None = None) -> TrainConfig:
+def parse_config(
+    argv: Sequence[str] | None = None, *, description: str | None = None
+) -> TrainConfig:
     """``--preset`` and ``--model`` first (they set the defaults), then every flag over them.
 
-    Exits (``SystemExit``) naming the flag on a bad value.
+    ``description`` heads ``--help`` (default: this module's usage). Exits
+    (``SystemExit``) naming the flag on a bad value.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     pre = argparse.ArgumentParser(add_help=False)
@@ -124,7 +150,7 @@ def parse_config(argv: Sequence[str] | None = None) -> TrainConfig:
             TrainConfig,
             default=default,
             args=argv,
-            description=__doc__,
+            description=__doc__ if description is None else description,
             config=(tyro.conf.OmitArgPrefixes,),
         )
     except ConfigError as err:  # a contradictory flag, named by the config
@@ -223,16 +249,55 @@ def _clock(device: torch.device, sync: bool) -> float:
     return time.perf_counter()
 
 
-def train(cfg: TrainConfig) -> dict | None:
-    """Runs ``cfg``: demonstrations, training, evaluation; returns the results report.
+# ---------------------------------------------------------------------- the job's steps
+# train() below is these steps plus resume, periodic checkpoints, DDP and logging;
+# recipes/offline_dipole.py runs the same steps top to bottom.
 
-    The report is ``results.json``'s content; with ``skip_eval`` (and on ranks other
-    than 0) the training summary; ``None`` when stopped early by the test hook
-    ``DIPOLE_TRL_STOP_AT_STEP``.
+
+@dataclasses.dataclass
+class Run:
+    """Where and how a run executes (:func:`start_run`)."""
+
+    device: torch.device
+    #: the autocast dtype; ``None``: plain fp32
+    amp_dtype: torch.dtype | None
+    memory_format: torch.memory_format
+    #: processes (``WORLD_SIZE``) and this one's rank (``RANK``)
+    world: int
+    rank: int
+    out: Path
+    #: the checkout's commit (``None`` in an installed wheel)
+    commit: str | None
+    #: ``config.json``'s content: the run's fields, its policy and its runtime
+    record: dict
+
+    @property
+    def is_main(self) -> bool:
+        """Rank 0: the process that logs, saves and evaluates."""
+        return self.rank == 0
+
+
+def start_run(cfg: TrainConfig, *, distributed: bool = True) -> Run:
+    """Checks ``cfg``, resolves its device and precision, and, on rank 0, makes ``cfg.out``
+    hold this run (:func:`prepare_out`) with its ``config.json``.
+
+    Keyword Args:
+        distributed: whether the caller runs data-parallel when launched by ``torchrun``
+            (``WORLD_SIZE`` > 1); ``False`` refuses such a launch before any work.
+
+    Raises:
+        ConfigError: a field out of range, an ``out`` holding another run, or a
+            ``torchrun`` launch that is not ``distributed``.
+        ValueError: a batch that the ranks x ``grad_accum`` do not divide.
     """
     cfg.check()  # a config built in Python gets the command line's checks
-    # ------------------------------------------------------------------ device
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+    if world > 1 and not distributed:
+        raise ConfigError(
+            f"WORLD_SIZE is {world} (a torchrun launch), but this caller trains in one "
+            "process; data-parallel training is python -m dipole_trl.train's "
+            "(torchrun --nproc_per_node=N -m dipole_trl.train ...)"
+        )
     device = resolve_device(cfg.device, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
     if device.type == "cuda":
         torch.cuda.set_device(device)
@@ -245,28 +310,22 @@ def train(cfg: TrainConfig) -> dict | None:
             f"--batch-size {cfg.batch_size} must be divisible by the {world} ranks x "
             f"--grad-accum {cfg.grad_accum}"
         )
-    amp_dtype = autocast_dtype(cfg.precision, device)  # None: plain fp32
+    amp_dtype = autocast_dtype(cfg.precision, device)
     memory_format = resolve_memory_format(cfg.memory_format, device)
-    is_main, commit, out = rank == 0, git_commit(), Path(cfg.out)
     runtime = runtime_info(device, amp_dtype, memory_format, world)
-    run_config = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict(), "runtime": runtime}
-    if is_main:
+    record = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict(), "runtime": runtime}
+    run = Run(device, amp_dtype, memory_format, world, rank, Path(cfg.out), git_commit(), record)
+    if run.is_main:
         print(json.dumps({"runtime": runtime}), flush=True)
         # before any work: --out holds this run, or nothing (never two runs mixed)
-        prepare_out(out, cfg)
-        write_json_atomic(out / "config.json", run_config)
-    # A test hook, not a user option: stop after this step as if the job were killed.
-    stop_at_step = int(os.environ.get("DIPOLE_TRL_STOP_AT_STEP", "0"))
+        prepare_out(run.out, cfg)
+        write_json_atomic(run.out / "config.json", record)
+    return run
 
-    # ------------------------------------------------------------------ seed
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
 
-    # ------------------------------------------------------------------ demonstrations
-    # Generated once by the scripted expert; reused by every later run. Rank 0 generates
-    # missing ones before it joins the process group, so that no rank waits in a
-    # collective (NCCL's default timeout is 10 min, 100 paper-size demonstrations can take
-    # longer): the others wait in the group's start, bounded by --dist-timeout-min.
+def demonstrations(cfg: TrainConfig, *, progress: bool = True) -> Path:
+    """The run's demonstration dataset in ``cfg.data_dir``, generated by the scripted
+    expert where missing (``cfg.gen_workers`` processes) and reused by every later run."""
     layout = dict(
         image_size=cfg.policy.image_size,
         num_points=cfg.policy.num_points,
@@ -276,51 +335,65 @@ def train(cfg: TrainConfig) -> dict | None:
     )
     if cfg.variant is not None:  # the task's own layout otherwise (dataset names unchanged)
         layout["variant"] = cfg.variant
-    if is_main:
-        ensure_demonstrations(
-            cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, workers=cfg.gen_workers, **layout
-        )
-    if world > 1:  # NCCL between GPUs, gloo between CPU processes
-        dist.init_process_group(
-            "nccl" if device.type == "cuda" else "gloo",
-            timeout=timedelta(minutes=cfg.dist_timeout_min),
-        )
-    data = ensure_demonstrations(
-        cfg.data_dir, cfg.task, cfg.level, cfg.num_demos, progress=False, **layout
+    return ensure_demonstrations(
+        cfg.data_dir,
+        cfg.task,
+        cfg.level,
+        cfg.num_demos,
+        workers=cfg.gen_workers,
+        progress=progress,
+        **layout,
     )
 
-    # ------------------------------------------------------------------ demo buffer
-    # Each rank samples its own shard of the demonstrations; one background thread
-    # prefetches (pinned batches, copied to the GPU without blocking), and the buffer's
-    # state_dict is that of the batches returned, so resumption stays exact.
-    # The window and the keys read come from the policy config: they cannot disagree.
+
+def make_demo_buffer(cfg: TrainConfig, data: Path, run: Run) -> tuple[DemonstrationBuffer, dict]:
+    """The rank's sampler of training windows, and the normalizer statistics of the
+    episodes trained on (all ranks': every rank normalizes alike).
+
+    Each rank samples its own shard of the first ``cfg.num_demos`` episodes, batches of
+    ``batch_size / world`` on ``run.device``; ``cfg.prefetch`` background threads
+    (``-1``: one on a GPU) prepare pinned batches. The window and the keys read come from
+    the policy config: they cannot disagree. The buffer's ``state_dict`` is that of the
+    batches returned, so that resumption stays exact.
+    """
     trained_on = list(range(cfg.num_demos))
-    prefetch = cfg.prefetch if cfg.prefetch >= 0 else int(device.type == "cuda")
+    prefetch = cfg.prefetch if cfg.prefetch >= 0 else int(run.device.type == "cuda")
     buffer = DemonstrationBuffer.for_policy(
         data,
         cfg.policy,
-        batch_size=cfg.batch_size // world,
+        batch_size=cfg.batch_size // run.world,
         prefetch=prefetch or None,
-        device=device,
-        seed=cfg.seed + rank,
-        episodes=trained_on[rank::world],
+        device=run.device,
+        seed=cfg.seed + run.rank,
+        episodes=trained_on[run.rank :: run.world],
     )
-    stats = buffer.normalizer_stats(episodes=trained_on)  # of the episodes trained on
+    return buffer, buffer.normalizer_stats(episodes=trained_on)
 
-    # ------------------------------------------------------------------ policy
+
+def make_run_policy(cfg: TrainConfig, stats: dict, run: Run):
+    """``(policy, policy_config)``: ``cfg.policy`` with the data's action and proprio
+    sizes, its normalization set from ``stats``, the ``cfg.pretrained`` encoder loaded,
+    on ``run.device`` in ``run.memory_format``.
+
+    The weights are drawn from the current torch RNG: the same seed on every rank gives
+    the same initial weights.
+    """
     policy_cfg = cfg.policy.replace(
         action_dim=int(stats[ACTION_KEY]["min"].numel()),
         proprio_dim=int(stats[PROPRIO_KEY]["min"].numel()),
     )
-    policy = build_policy(policy_cfg)  # same seed on every rank: same initial weights
+    policy = build_policy(policy_cfg)
     policy.set_normalization(stats)
     if cfg.pretrained:  # before the EMA copy and the optimizer see the weights
         load_pretrained_encoder(policy, cfg.pretrained)
-    policy.to(device)
-    set_memory_format(policy, memory_format)  # before the EMA copy: both alike
+    policy.to(run.device)
+    set_memory_format(policy, run.memory_format)  # before the EMA copy: both alike
+    return policy, policy_cfg
 
-    # ------------------------------------------------------------------ loss, optimizer, EMA
-    loss_module = DiffusionLoss(policy)
+
+def make_run_optimizer(cfg: TrainConfig, policy):
+    """``(optimizer, scheduler)``: AdamW with ``cfg.rgb_lr`` on the RGB encoder where the
+    model has one, and the warmup-then-cosine schedule over ``cfg.total_steps``."""
     rgb_lr = cfg.rgb_lr > 0 and policy.obs_encoder.uses_rgb
     optimizer = make_optimizer(
         policy,
@@ -332,12 +405,279 @@ def train(cfg: TrainConfig) -> dict | None:
     scheduler = make_lr_scheduler(
         optimizer, num_training_steps=cfg.total_steps, num_warmup_steps=cfg.warmup_steps
     )
+    return optimizer, scheduler
+
+
+def make_micro_loss(loss_module: torch.nn.Module, run: Run):
+    """``batch -> loss_diffusion`` of ``loss_module`` under ``run``'s autocast (if any)."""
+
+    def micro_loss(batch):
+        with torch.autocast(
+            run.device.type,
+            dtype=run.amp_dtype or torch.float32,
+            enabled=run.amp_dtype is not None,
+        ):
+            return loss_module(batch)["loss_diffusion"]
+
+    return micro_loss
+
+
+def update(
+    policy,
+    batch,
+    *,
+    micro_loss,
+    optimizer,
+    scheduler,
+    ema: EMA,
+    grad_accum: int = 1,
+    no_sync=None,
+    grad_norms: bool = False,
+) -> tuple[torch.Tensor, dict[str, float] | None]:
+    """One training step on ``batch``: backward (over ``grad_accum`` micro-batches), the
+    optimizer and schedule steps, the EMA update.
+
+    Returns:
+        the batch's loss (detached, on the device: reading it waits for the step), and,
+        with ``grad_norms``, the encoders' gradient norms before the step (the paper's
+        modality-collapse diagnostic, Eq. 1), else ``None``.
+    """
+    optimizer.zero_grad(set_to_none=True)
+    loss = accumulate_backward(micro_loss, batch, grad_accum, no_sync=no_sync)
+    norms = encoder_grad_norms(policy) if grad_norms else None
+    optimizer.step()
+    scheduler.step()
+    ema.update(policy)
+    return loss, norms
+
+
+class DivergenceGuard:
+    """Remembers the first step whose loss was not finite, without waiting for the device,
+    and refuses to go on past it when asked (at log steps and before every checkpoint,
+    so that a diverged run never saves its weights).
+
+    Under DDP, :meth:`check` is a collective: every rank stops together.
+    """
+
+    def __init__(self, cfg: TrainConfig, run: Run, data: Path):
+        self.cfg, self.run, self.data = cfg, run, data
+        # the first step whose loss was not finite (-1: none), kept on the device
+        self.bad_step = torch.full((), -1, dtype=torch.long, device=run.device)
+
+    def observe(self, loss: torch.Tensor, step: int) -> None:
+        """Records ``loss`` as the loss of step ``step`` (1-based)."""
+        bad = self.bad_step
+        self.bad_step = torch.where(
+            torch.isfinite(loss.detach()) | (bad >= 0), bad, torch.full_like(bad, step)
+        )
+
+    def check(self, at: int) -> None:
+        """Raises ``FloatingPointError`` if a loss so far was not finite."""
+        flag = self.bad_step
+        if self.run.world > 1:  # a rank left in a collective would hang
+            flag = flag.clone()
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        first = int(flag)
+        if first >= 0:
+            cfg = self.cfg
+            raise FloatingPointError(
+                f"training diverged: the loss is not finite (NaN or inf) since step {first} "
+                f"(checked at step {at}); no checkpoint of these weights is written. Lower "
+                f"--lr (now {cfg.lr}), check --precision ({cfg.precision}), or the "
+                f"demonstrations in {self.data}"
+            )
+
+
+def _gather(obj, world: int):
+    """Every rank's ``obj`` (a list), or ``obj`` itself in a single process."""
+    if world == 1:
+        return obj
+    gathered = [None] * world
+    dist.all_gather_object(gathered, obj)
+    return gathered
+
+
+def save_run_checkpoint(
+    path: Path, run: Run, *, policy_cfg, policy, ema, optimizer, scheduler, step, buffer, data
+) -> None:
+    """Writes (rank 0, atomically) everything that resumes the run exactly at ``step``:
+    weights, EMA, optimizer, schedule, every rank's sampler and RNG state, the run record.
+
+    Under DDP a collective: every rank calls it.
+    """
+    state = training_state(
+        config=policy_cfg,
+        policy=policy,
+        ema=ema,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        step=step,
+        sampler_state=_gather(buffer.state_dict(), run.world),
+        rng=_gather(get_rng_state(), run.world),
+        run_config=run.record,
+        extra={"commit": run.commit, "dataset": str(data)},
+    )
+    if run.is_main:
+        save_checkpoint(path, state)
+
+
+def write_train_summary(run: Run, *, step: int, loss, policy, grad_accum: int) -> dict:
+    """The training summary (``train_summary.json``, written by rank 0): steps, final loss,
+    ranks, precision, device; under DDP each rank's parameter checksum, which must agree.
+
+    Under DDP a collective: every rank calls it.
+    """
+    summary = {
+        "steps": step,
+        "final_loss": None if loss is None else loss.item(),
+        "ranks": run.world,
+        "precision": "bf16" if run.amp_dtype is not None else "fp32",
+        "device": str(run.device),
+        "grad_accum": grad_accum,
+    }
+    if run.world > 1:  # the ranks must hold identical weights after every synchronized step
+        checksum = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum()
+        summary["param_checksums"] = _gather(checksum.item(), run.world)
+        summary["ranks_in_sync"] = len(set(summary["param_checksums"])) == 1
+    if run.is_main:
+        write_json_atomic(run.out / "train_summary.json", summary)
+    return summary
+
+
+def evaluate(
+    cfg: TrainConfig,
+    run: Run,
+    *,
+    policy_cfg: PolicyConfig,
+    policy,
+    ema: EMA,
+    buffer: DemonstrationBuffer,
+    stats: dict,
+    summary: dict,
+) -> dict:
+    """The run's evaluation in simulation; writes ``results.json``, ``results.md``,
+    ``success.png`` and ``videos/`` in ``run.out`` and returns the report.
+
+    The library's suite: the EMA weights on the training device, the masked rows
+    (``cfg.eval_masked``, models reading both RGB and points), and the baselines (an
+    untrained network of the same config and normalization, blind replay of ``buffer``'s
+    demonstrations) on the same episodes (the seed rule of
+    :mod:`dipole_trl.evaluation.suite`); with ``cfg.eval_raw`` the raw weights too.
+    """
+    masked = ["none"]
+    if cfg.eval_masked and policy_cfg.uses_rgb and policy_cfg.uses_points:
+        masked += ["rgb", "point_cloud"]
+    splits = cfg.eval_splits
+    variants = (cfg.variant,)
+    cases = make_cases(
+        cfg.task, cfg.level, splits=splits, masked=masked, variants=variants, trials=cfg.eval_trials
+    )
+    baselines = (["untrained"] if cfg.eval_untrained else []) + (
+        ["blind"] if cfg.eval_blind else []
+    )
+    untrained = (
+        build_policy(policy_cfg, seed=cfg.seed).to(run.device) if cfg.eval_untrained else None
+    )
+    if untrained is not None:
+        untrained.set_normalization(stats)  # same action range: only the learning is missing
+        set_memory_format(untrained, run.memory_format)
+    # the sampler compiled once per policy (CUDA graphs on a GPU): a chunk is 100 U-Net calls
+    compile_mode = cfg.compile_sampler
+    if compile_mode == "auto":
+        compile_mode = "reduce-overhead" if run.device.type == "cuda" else "off"
+    if compile_mode != "off":
+        for evaluated in (ema.module, untrained, policy if cfg.eval_raw else None):
+            if evaluated is not None:
+                evaluated.compile_sampler(mode=compile_mode)
+    suite = dict(seed=cfg.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
+    rows = run_suite(
+        ema.module.eval(),
+        cases,
+        baselines=baselines,
+        untrained=untrained,
+        demonstrations=buffer,
+        video_dir=run.out / "videos",
+        num_videos=cfg.num_videos,
+        baseline_trials=cfg.eval_baseline_trials or None,
+        **suite,
+    )
+    if cfg.eval_raw:
+        raw = run_suite(
+            policy.eval(),
+            make_cases(
+                cfg.task, cfg.level, splits=splits, variants=variants, trials=cfg.eval_trials
+            ),
+            progress=False,
+            **suite,
+        )
+        rows += [{**r, "policy": "trained_raw"} for r in raw]
+    report = write_results(
+        run.out / "results.json",
+        rows,
+        model=policy_cfg.model,
+        task=cfg.task,
+        level=cfg.level,
+        seed=cfg.seed,
+        preset=cfg.preset,
+        pretrained=pretrained_from(policy),
+        commit=run.commit,
+        config=run.record,
+        train=summary,
+    )
+    table = results_table(rows)
+    title = f"# {policy_cfg.model} on {cfg.task} {cfg.level}"
+    write_text_atomic(run.out / "results.md", f"{title}\n\n{table}\n")
+    plot_success(rows, run.out / "success.png")
+    print(table)
+    return read_results(report)
+
+
+# ---------------------------------------------------------------------- the job
+def train(cfg: TrainConfig) -> dict | None:
+    """Runs ``cfg``: demonstrations, training, evaluation; returns the results report.
+
+    The report is ``results.json``'s content; with ``skip_eval`` (and on ranks other
+    than 0) the training summary; ``None`` when stopped early by the test hook
+    ``DIPOLE_TRL_STOP_AT_STEP``.
+    """
+    # ------------------------------------------------------------------ device, --out
+    run = start_run(cfg)
+    world, rank, device, out = run.world, run.rank, run.device, run.out
+    # A test hook, not a user option: stop after this step as if the job were killed.
+    stop_at_step = int(os.environ.get("DIPOLE_TRL_STOP_AT_STEP", "0"))
+
+    # ------------------------------------------------------------------ seed
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+
+    # ------------------------------------------------------------------ demonstrations
+    # Rank 0 generates missing ones before it joins the process group, so that no rank
+    # waits in a collective (NCCL's default timeout is 10 min, 100 paper-size
+    # demonstrations can take longer): the others wait in the group's start, bounded by
+    # --dist-timeout-min.
+    if run.is_main:
+        demonstrations(cfg)
+    if world > 1:  # NCCL between GPUs, gloo between CPU processes
+        dist.init_process_group(
+            "nccl" if device.type == "cuda" else "gloo",
+            timeout=timedelta(minutes=cfg.dist_timeout_min),
+        )
+    data = demonstrations(cfg, progress=False)
+    buffer, stats = make_demo_buffer(cfg, data, run)
+
+    # ------------------------------------------------------------------ policy, loss, optimizer, EMA
+    policy, policy_cfg = make_run_policy(cfg, stats, run)
+    loss_module = DiffusionLoss(policy)
+    optimizer, scheduler = make_run_optimizer(cfg, policy)
     ema = EMA(policy, power=cfg.ema_power, max_decay=cfg.ema_max_decay)
     # DDP wraps the loss: its forward is the one call that touches every parameter.
     train_loss = loss_module
     if world > 1:
         ids = [device] if device.type == "cuda" else None
         train_loss = torch.nn.parallel.DistributedDataParallel(loss_module, device_ids=ids)
+    # the loss of a micro-batch; DDP all-reduces once per step (no_sync on the others)
+    micro_loss = make_micro_loss(train_loss, run)
+    no_sync = train_loss.no_sync if world > 1 else None
 
     # ------------------------------------------------------------------ resume
     step, latest = 0, latest_checkpoint(out)
@@ -353,93 +693,48 @@ def train(cfg: TrainConfig) -> dict | None:
             sampler=buffer,
             rank=rank,
         )
-        if is_main:
+        if run.is_main:
             print(json.dumps({"resumed_from": str(latest), "step": step}))
-    elif cfg.resume and is_main:
+    elif cfg.resume and run.is_main:
         print(json.dumps({"resume": "no checkpoint found, starting fresh", "out": str(out)}))
     if step == 0:  # per-rank stream for noise, diffusion steps and dropout masks
         torch.manual_seed(cfg.seed + rank)
 
     # ------------------------------------------------------------------ logger
     logger = None
-    if is_main:
+    if run.is_main:
         logger = make_logger(cfg.logger, out / "logs", name=out.name, online=cfg.wandb_online)
-        logger.log_hparams({k: str(v) for k, v in run_config.items()})
-
-    def gather(obj):  # every rank's state, so that each resumes its own stream
-        gathered = [None] * world
-        return obj if world == 1 else (dist.all_gather_object(gathered, obj) or gathered)
+        logger.log_hparams({k: str(v) for k, v in run.record.items()})
 
     def save(path: Path) -> None:
-        state = training_state(
-            config=policy_cfg,
-            policy=policy,
-            ema=ema,
-            optimizer=optimizer,
-            scheduler=scheduler,
-            step=step,
-            sampler_state=gather(buffer.state_dict()),
-            rng=gather(get_rng_state()),
-            run_config=run_config,
-            extra={"commit": commit, "dataset": str(data)},
-        )
-        if is_main:
-            save_checkpoint(path, state)
+        save_run_checkpoint(
+            path, run, policy_cfg=policy_cfg, policy=policy, ema=ema, optimizer=optimizer,
+            scheduler=scheduler, step=step, buffer=buffer, data=data,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ training loop
     policy.train()
     bar = tqdm(
-        total=cfg.total_steps, initial=step, desc="train", disable=not is_main, dynamic_ncols=True
+        total=cfg.total_steps, initial=step, desc="train", disable=not run.is_main, dynamic_ncols=True
     )
     loss = None  # stays None when resumed from the final step (a run killed during evaluation)
-    # the first step whose loss was not finite (-1: none), kept on the device: checked at
-    # every log step and before every checkpoint, so a diverged run never saves weights
-    bad_step = torch.full((), -1, dtype=torch.long, device=device)
-
-    def check_finite(at: int) -> None:
-        flag = bad_step
-        if world > 1:  # every rank stops together (a rank left in a collective would hang)
-            flag = bad_step.clone()
-            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-        first = int(flag)
-        if first >= 0:
-            bar.close()
-            raise FloatingPointError(
-                f"training diverged: the loss is not finite (NaN or inf) since step {first} "
-                f"(checked at step {at}); no checkpoint of these weights is written. Lower "
-                f"--lr (now {cfg.lr}), check --precision ({cfg.precision}), or the "
-                f"demonstrations in {data}"
-            )
-
-    # the loss of a micro-batch; DDP all-reduces once per step (no_sync on the others)
-    def micro_loss(chunk):
-        with torch.autocast(
-            device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None
-        ):
-            return train_loss(chunk)["loss_diffusion"]
-
-    no_sync = train_loss.no_sync if world > 1 else None
+    guard = DivergenceGuard(cfg, run, data)
     while step < cfg.total_steps:
         log_now = logger is not None and ((step + 1) % cfg.log_every == 0 or step == 0)
         # logged steps wait for the device, so their timings are the work's, not the queue's
         t0 = _clock(device, log_now)
         batch = buffer.sample()  # on the device
         t1 = _clock(device, log_now)
-        optimizer.zero_grad(set_to_none=True)
-        loss = accumulate_backward(micro_loss, batch, cfg.grad_accum, no_sync=no_sync)
-        bad_step = torch.where(
-            torch.isfinite(loss.detach()) | (bad_step >= 0), bad_step, torch.full_like(bad_step, step + 1)
-        )
-        if log_now:  # the paper's modality-collapse diagnostic (Eq. 1)
-            grad_norms = encoder_grad_norms(policy)
-        optimizer.step()
-        scheduler.step()
-        ema.update(policy)
+        loss, grad_norms = update(
+            policy, batch, micro_loss=micro_loss, optimizer=optimizer, scheduler=scheduler,
+            ema=ema, grad_accum=cfg.grad_accum, no_sync=no_sync, grad_norms=log_now,
+        )  # fmt: skip
         step += 1
+        guard.observe(loss, step)
         t2 = _clock(device, log_now)
         if log_now:
             if world == 1:  # under DDP only where every rank is (checkpoints, the end)
-                check_finite(step)
+                guard.check(step)
             logger.log_scalar("loss", loss.item(), step)
             logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
             logger.log_scalar("time_data_s", t1 - t0, step)
@@ -449,103 +744,29 @@ def train(cfg: TrainConfig) -> dict | None:
             bar.set_postfix(loss=f"{loss.item():.4f}")
         bar.update(1)
         if step % cfg.checkpoint_every == 0 or step == cfg.total_steps:
-            check_finite(step)
+            guard.check(step)
             save(out / "checkpoints" / f"step_{step:08d}.pt")
-            if is_main:  # after the new one is whole: never fewer than K on disk
+            if run.is_main:  # after the new one is whole: never fewer than K on disk
                 prune_checkpoints(out, cfg.keep_checkpoints)
         if stop_at_step and stop_at_step <= step < cfg.total_steps:
             bar.close()
-            if is_main:
+            if run.is_main:
                 print(json.dumps({"stopped_at_step": step}))
             _shutdown(world)
             return None
     bar.close()
-    check_finite(step)
+    guard.check(step)
     save(out / "checkpoint.pt")
-    summary = {
-        "steps": step,
-        "final_loss": None if loss is None else loss.item(),
-        "ranks": world,
-        "precision": "bf16" if amp_dtype is not None else "fp32",
-        "device": str(device),
-        "grad_accum": cfg.grad_accum,
-    }
-    if world > 1:  # the ranks must hold identical weights after every synchronized step
-        checksum = torch.stack([p.detach().double().sum() for p in policy.parameters()]).sum()
-        summary["param_checksums"] = gather(checksum.item())
-        summary["ranks_in_sync"] = len(set(summary["param_checksums"])) == 1
-    if is_main:
-        write_json_atomic(out / "train_summary.json", summary)
+    summary = write_train_summary(run, step=step, loss=loss, policy=policy, grad_accum=cfg.grad_accum)
     _shutdown(world)
-    if not is_main or cfg.skip_eval:
+    if not run.is_main or cfg.skip_eval:
         return summary
 
     # ------------------------------------------------------------------ evaluation
-    # The library's suite: the EMA weights (on the training device), masked rows, and
-    # the baselines on the same episodes (the seed rule of dipole_trl.evaluation.suite).
-    masked = ["none"]
-    if cfg.eval_masked and policy_cfg.uses_rgb and policy_cfg.uses_points:
-        masked += ["rgb", "point_cloud"]
-    splits = cfg.eval_splits
-    variants = (cfg.variant,)
-    cells = make_cells(
-        cfg.task, cfg.level, splits=splits, masked=masked, variants=variants, trials=cfg.eval_trials
-    )
-    baselines = (["untrained"] if cfg.eval_untrained else []) + (
-        ["blind"] if cfg.eval_blind else []
-    )
-    untrained = build_policy(policy_cfg, seed=cfg.seed).to(device) if cfg.eval_untrained else None
-    if untrained is not None:
-        untrained.set_normalization(stats)  # same action range: only the learning is missing
-        set_memory_format(untrained, memory_format)
-    # the sampler compiled once per policy (CUDA graphs on a GPU): a chunk is 100 U-Net calls
-    compile_mode = cfg.compile_sampler
-    if compile_mode == "auto":
-        compile_mode = "reduce-overhead" if device.type == "cuda" else "off"
-    if compile_mode != "off":
-        for evaluated in (ema.module, untrained, policy if cfg.eval_raw else None):
-            if evaluated is not None:
-                evaluated.compile_sampler(mode=compile_mode)
-    suite = dict(seed=cfg.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
-    rows = run_suite(
-        ema.module.eval(),
-        cells,
-        baselines=baselines,
-        untrained=untrained,
-        demonstrations=buffer,
-        video_dir=out / "videos",
-        num_videos=cfg.num_videos,
-        baseline_trials=cfg.eval_baseline_trials or None,
-        **suite,
-    )
-    if cfg.eval_raw:
-        raw = run_suite(
-            policy.eval(),
-            make_cells(
-                cfg.task, cfg.level, splits=splits, variants=variants, trials=cfg.eval_trials
-            ),
-            progress=False,
-            **suite,
-        )
-        rows += [{**r, "policy": "trained_raw"} for r in raw]
-    report = write_results(
-        out / "results.json",
-        rows,
-        model=policy_cfg.model,
-        task=cfg.task,
-        level=cfg.level,
-        seed=cfg.seed,
-        preset=cfg.preset,
-        pretrained=pretrained_from(policy),
-        commit=commit,
-        config=run_config,
-        train=summary,
-    )
-    table = results_table(rows)
-    write_text_atomic(out / "results.md", f"# {policy_cfg.model} on {cfg.task} {cfg.level}\n\n{table}\n")
-    plot_success(rows, out / "success.png")
-    print(table)
-    return json.loads(report.read_text())
+    return evaluate(
+        cfg, run, policy_cfg=policy_cfg, policy=policy, ema=ema, buffer=buffer, stats=stats,
+        summary=summary,
+    )  # fmt: skip
 
 
 def _terminated(prog: str):

@@ -20,7 +20,7 @@ after a resume.
 ``steps = K > 0`` perturbs only the first ``K`` control steps of each episode (the pick
 tasks' approach: the expert reaches the point above the object after a median 15 steps,
 11-20, on 20 ``pick_soup`` L1 layouts, and the grasp height after 22:
-``bench/dart_expert.py``), so the
+``python -m dipole_trl.diagnostics.dart_expert``), so the
 states spread where the policy must read the scene to choose its path, while the grasp
 and what follows stay clean (20 mm of noise on every step costs the expert all its grasps).
 """

@@ -4,15 +4,17 @@
 camera, proprio; no point cloud, no history) with the runner's actions, one call per
 control step, and counts successes the way :func:`dipole_trl.evaluation.evaluate` does
 (episode ``k`` of the stream ``seed``), played to the time limit with success latched
-(``evaluate``'s ``env_kwargs={"end_on_success": False}``). Two details keep a
-``"plain"`` runner in lock-step with the collector evaluation of the same policy
-(``evaluate(..., loop="collector", num_envs=1)``; same inputs, same random numbers, same
-actions):
+(``evaluate``'s ``env_kwargs={"end_on_success": False}``). The runner's history and chunk
+execution are the evaluation's own (:class:`dipole_trl.executor.EpisodeExecutor`), so
+the runner in any ``mode`` plays the episodes of ``evaluate(..., num_envs=1, mode=...)``
+action for action (same inputs, same random numbers), given two details:
 
-* the collector calls its policy once before the first step (to learn its outputs):
-  the runner's :meth:`~PolicyRunner.warmup` draws the same noise;
 * the evaluation env also back-projects each episode's final frame: the runner's
-  camera samples it too, so that both point samplers stay in step.
+  camera samples it too, so that both point samplers stay in step;
+* ``warmup=True`` (default) starts with the runner's :meth:`~PolicyRunner.warmup`, as a
+  robot would: it draws the noise of the probing call with which a TorchRL collector
+  starts, so the episodes are those of ``evaluate(..., loop="collector")``;
+  ``warmup=False`` gives those of the lockstep ``evaluate``.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def run_benchmark_episodes(
     episodes: int = 20,
     seed: int = 10_000,
     max_steps: int | None = None,
+    warmup: bool = True,
 ) -> dict[str, Any]:
     """Plays episodes ``0 .. episodes - 1`` of the stream ``seed`` through ``runner``.
 
@@ -50,6 +53,8 @@ def run_benchmark_episodes(
         episodes: episodes played.
         seed: the episode stream and the sampling noise (``evaluate``'s ``seed``).
         max_steps: end episodes here (default: the task's ``MAX_STEPS``).
+        warmup: one :meth:`~PolicyRunner.warmup` inference before the first episode
+            (module docstring: which evaluation the episodes then match).
 
     Returns:
         ``{"trials", "successes", "success_rate", "per_episode", "mean_episode_length",
@@ -72,7 +77,8 @@ def run_benchmark_episodes(
     try:
         with torch.random.fork_rng():
             torch.manual_seed(seed)  # evaluate() seeds the sampling noise the same way
-            runner.warmup()  # the noise of the collector's probing call
+            if warmup:  # the noise of the collector's probing call
+                runner.warmup()
             for _ in range(episodes):
                 td = env.reset()
                 runner.reset()
@@ -96,6 +102,9 @@ def run_benchmark_episodes(
                     td = step_mdp(td)
                 successes.append(first_hit is not None)
                 lengths.append(first_hit if first_hit is not None else step)
+            # an async chunk launched at the end is still being denoised: its noise comes
+            # from this forked stream, not from the caller's after the fork
+            runner.reset()
     finally:
         env.close()
     return {

@@ -8,22 +8,26 @@ the policy was trained on, and returns one action per call::
                                                                │   back-projection, FPS: the
     obs["proprio"] [Dp] ───────────────────────────────────────┤   importers' pipeline)
                                                                v
-    history of To frames (after a reset: the first frame repeated, as the evaluation env)
-                                                               v
-    policy.encode (normalization) -> denoised chunk [T, Da] -> next action [Da]
+    EpisodeExecutor (B = 1): the history of To frames (after a reset: the first frame
+    repeated), policy.encode (normalization) -> denoised chunk [T, Da] -> next action [Da]
 
-Chunk transitions (``mode``), with ``To`` / ``T`` / ``Ta`` the policy's ``n_obs_steps``,
-``horizon``, ``n_action_steps`` and the timing diagram of :mod:`dipole_trl.policy`::
+The history and the chunk transitions are those of the simulation evaluation, the same
+code: :class:`dipole_trl.executor.EpisodeExecutor` (``mode``, with ``To`` / ``T`` /
+``Ta`` the policy's ``n_obs_steps``, ``horizon``, ``n_action_steps``)::
 
     "plain"     execute the Ta actions of a chunk, then denoise the next one from the
-                current history (what the evaluation does: its lockstep chunks, or
-                ``MultiStepActorWrapper`` with ``loop="collector"``)
+                current history (what ``evaluate`` does by default)
     "ensemble"  ACT's temporal ensembling: denoise a chunk every step; the action for step
                 t averages every chunk that covers t (the T - To + 1 actions from the
                 current step on), chunk i (0 = oldest) weighted by exp(-decay * i)
     "async"     while the current chunk executes, the next one is denoised in a
                 background thread from the history at launch time; it takes over when
                 the current one runs out, skipping the steps that passed since launch
+
+``evaluate(policy, ..., mode=...)`` runs the same modes in simulation (a launched async
+chunk is computed at launch there); :func:`~dipole_trl.deploy.run_benchmark_episodes`
+plays benchmark episodes through a runner from raw frames, action for action those of
+the simulation evaluation (``tests/test_executor.py``).
 
 Latency: :meth:`PolicyRunner.latency` reports the wall time of every :meth:`act` call
 (mean, median, 95th percentile, max), the inference calls, and, for ``"async"``, the
@@ -32,14 +36,12 @@ stalls (a chunk ran out before the next was ready).
 
 from __future__ import annotations
 
-import collections
 import logging
 import math
 import os
 import threading
 import time
 from collections.abc import Mapping
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Literal
 
@@ -47,8 +49,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from dipole_trl.executor import CHUNK_MODES, ChunkMode, EpisodeExecutor, default_replan_margin
 from dipole_trl.keys import (
-    ACTION_PRED_KEY,
     DEPTH_KEY,
     OBS_KEY,
     POINT_CLOUD_KEY,
@@ -61,8 +63,6 @@ from dipole_trl.transforms.real_camera import CameraPipeline, HoleFilling, squar
 __all__ = ["ChunkMode", "PolicyRunner", "policy_layout"]
 
 logger = logging.getLogger(__name__)
-
-ChunkMode = Literal["plain", "ensemble", "async"]
 
 _LAYOUT_FIELDS = (
     "n_obs_steps",
@@ -185,8 +185,8 @@ class PolicyRunner:
         control_period_s: float | None = None,
         device: str | torch.device = "cpu",
     ) -> None:
-        if mode not in ChunkMode.__args__:
-            raise ValueError(f"mode: got {mode!r}, expected one of {ChunkMode.__args__}")
+        if mode not in CHUNK_MODES:
+            raise ValueError(f"mode: got {mode!r}, expected one of {CHUNK_MODES}")
         if getattr(policy, "uses_point_color", False):
             raise NotImplementedError(
                 "PolicyRunner: point colours (dipole_early_fusion) are not built by the runner"
@@ -225,25 +225,38 @@ class PolicyRunner:
             seed=seed,
         )
         self.ensemble_decay = float(ensemble_decay)
-        to, t, ta = self.n_obs_steps, self.horizon, self.n_action_steps
-        self.replan_margin = (
-            max(1, min(ta - 1, t - to - ta)) if replan_margin is None else int(replan_margin)
-        )
-        top = min(ta - 1, t - to - 1)
-        if mode == "async" and not 1 <= self.replan_margin <= top:
-            raise ValueError(
-                f"replan_margin: got {self.replan_margin}, expected 1..{top} (at most "
-                f"n_action_steps {ta} - 1 actions are left once a chunk has started, and "
-                f"horizon {t} - n_obs_steps {to} - 1 keeps one action after the switch)"
+        # the parts of a frame the policy reads, each at its key: (key, frame entry)
+        self._parts = [(self._keys["proprio"], "proprio")] + [
+            (self._keys[key], name)
+            for key, name, used in (
+                ("rgb", "rgb", self.uses_rgb),
+                ("point_cloud", "points", self.uses_points),
+                ("depth", "depth", self.uses_depth),
             )
-        self.control_period_s = control_period_s
-        self._executor = (
-            ThreadPoolExecutor(1, thread_name_prefix="replan") if mode == "async" else None
+            if used
+        ]
+        keys = [key for key, _ in self._parts]
+        #: the history and the chunk transitions, shared with the simulation evaluation
+        self.executor = EpisodeExecutor(
+            self.policy,
+            n_obs_steps=self.n_obs_steps,
+            n_action_steps=self.n_action_steps,
+            horizon=self.horizon,
+            batch_size=1,
+            mode=mode,
+            in_keys=keys,
+            history_keys=keys,
+            ensemble_decay=ensemble_decay,
+            replan_margin=replan_margin,
+            background=True,
+            refuse_non_finite=True,  # never sent to a robot (NaN weights, a diverged run)
         )
+        self.replan_margin = self.executor.replan_margin or default_replan_margin(
+            self.n_obs_steps, self.horizon, self.n_action_steps
+        )
+        self.control_period_s = control_period_s
         self._lock = threading.Lock()
         self._calls: list[float] = []
-        self._inference: list[float] = []
-        self._stalls = 0
         #: depth frames without a valid pixel so far (camera dropouts; warned once each)
         self.empty_frames = 0
         self._in_dropout = False
@@ -292,25 +305,12 @@ class PolicyRunner:
     def reset(self) -> None:
         """Starts a new episode: clears the history and the chunks (keeps the point sampler's
         stream, as the evaluation env does across episodes)."""
-        self._wait_pending()
-        self._history: collections.deque = collections.deque(maxlen=self.n_obs_steps)
-        self._plan: collections.deque = collections.deque()
-        self._chunks: list[tuple[int, torch.Tensor]] = []  # (start step, actions from it)
-        self._pending: Future | None = None
-        self._pending_step = 0
+        self.executor.reset()
         self._step = 0
-
-    def _wait_pending(self) -> None:
-        pending = getattr(self, "_pending", None)
-        if pending is not None:
-            pending.result()
 
     def close(self) -> None:
         """Stops the background thread (``"async"``)."""
-        self._wait_pending()
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
+        self.executor.close()
 
     def __enter__(self) -> PolicyRunner:
         return self
@@ -453,33 +453,6 @@ class PolicyRunner:
                 hi,
             )
 
-    def _batch(self) -> TensorDict:
-        frames = list(self._history)
-        parts = [("proprio", "proprio", True), ("rgb", "rgb", self.uses_rgb),
-                 ("point_cloud", "points", self.uses_points), ("depth", "depth", self.uses_depth)]  # fmt: skip
-        entries = {
-            self._keys[key]: torch.stack([f[name] for f in frames])[None]
-            for key, name, used in parts
-            if used
-        }
-        return TensorDict(entries, [1]).to(self.device)
-
-    def _infer(self, batch: TensorDict) -> torch.Tensor:
-        """The denoised chunk ``[T, Da]`` (CPU) for a history batch; timed."""
-        start = time.perf_counter()
-        out = self.policy(batch)
-        chunk = out.get(ACTION_PRED_KEY)[0].detach().to("cpu", torch.float32)
-        bad = ~torch.isfinite(chunk)
-        if bad.any():  # never sent to a robot (NaN weights, a diverged run)
-            raise FloatingPointError(
-                f"the policy returned a non-finite action chunk ({int(bad.sum())} of "
-                f"{chunk.numel()} values NaN or inf, [T, Da] = {list(chunk.shape)}); the "
-                "runner refuses to return it: check the checkpoint's weights"
-            )
-        with self._lock:
-            self._inference.append(time.perf_counter() - start)
-        return chunk
-
     def warmup(self) -> float:
         """One inference on an all-zero history, before the control loop starts.
 
@@ -515,55 +488,11 @@ class PolicyRunner:
         """
         start = time.perf_counter()
         frame = self._frame(observation)
-        if not self._history:  # the first frame fills the history (the eval env's padding)
-            self._history.extend([frame] * self.n_obs_steps)
-        else:
-            self._history.append(frame)
-        if self.mode == "plain":
-            action = self._act_plain()
-        elif self.mode == "ensemble":
-            action = self._act_ensemble()
-        else:
-            action = self._act_async()
+        td = TensorDict({key: frame[name][None] for key, name in self._parts}, [1])
+        action = self.executor.act(td)[0].to(torch.float32)
         self._step += 1
         with self._lock:
             self._calls.append(time.perf_counter() - start)
-        return action
-
-    def _act_plain(self) -> torch.Tensor:
-        if not self._plan:
-            first = self.n_obs_steps - 1
-            chunk = self._infer(self._batch())
-            self._plan.extend(chunk[first : first + self.n_action_steps])
-        return self._plan.popleft()
-
-    def _act_ensemble(self) -> torch.Tensor:
-        t = self._step
-        chunk = self._infer(self._batch())[self.n_obs_steps - 1 :]  # steps t .. t + T - To
-        self._chunks.append((t, chunk))
-        self._chunks = [(s, c) for s, c in self._chunks if t - s < len(c)]
-        actions = torch.stack([c[t - s] for s, c in self._chunks])  # oldest first
-        w = torch.exp(-self.ensemble_decay * torch.arange(len(actions), dtype=torch.float32))
-        return (w[:, None] * actions).sum(0) / w.sum()
-
-    def _act_async(self) -> torch.Tensor:
-        t, first = self._step, self.n_obs_steps - 1
-        if not self._plan:
-            if self._pending is not None:
-                if not self._pending.done():
-                    self._stalls += 1
-                chunk = self._pending.result()
-                skip = t - self._pending_step  # steps that passed since its observation
-                self._pending = None
-            else:  # the first chunk of an episode: nothing to execute meanwhile
-                chunk, skip = self._infer(self._batch()), 0
-            lo = first + skip
-            self._plan.extend(chunk[lo : min(lo + self.n_action_steps, self.horizon)])
-        action = self._plan.popleft()
-        if self._pending is None and len(self._plan) <= self.replan_margin:
-            batch = self._batch()  # the history now; the thread reads no shared state
-            self._pending = self._executor.submit(self._infer, batch)
-            self._pending_step = t
         return action
 
     # ------------------------------------------------------------------ report
@@ -577,7 +506,7 @@ class PolicyRunner:
         """
         with self._lock:
             calls = np.asarray(self._calls) * 1e3
-            inference = np.asarray(self._inference) * 1e3
+        inference = np.asarray(list(self.executor.inference_seconds)) * 1e3
 
         def q(x, p):
             return round(float(np.percentile(x, p)), 3) if x.size else math.nan
@@ -591,7 +520,7 @@ class PolicyRunner:
             "max_ms": round(float(calls.max()), 3) if calls.size else math.nan,
             "inference_calls": int(inference.size),
             "inference_mean_ms": round(float(inference.mean()), 3) if inference.size else math.nan,
-            "stalls": self._stalls,
+            "stalls": self.executor.stalls,
             "overruns": None
             if self.control_period_s is None
             else int((calls > self.control_period_s * 1e3).sum()),

@@ -6,7 +6,8 @@ its camera and knows its scripted expert. The adapters (:mod:`dipole_trl.envs.to
 :mod:`dipole_trl.envs.gym`) turn any core into an environment through one
 :class:`~dipole_trl.envs.observation.ObservationBuilder`. Two suites implement it: the
 tabletop tasks (:class:`~dipole_trl.envs.tabletop.TabletopSim`) and MetaWorld
-(:class:`~dipole_trl.envs.metaworld.MetaWorldSim`).
+(:class:`~dipole_trl.envs.metaworld.MetaWorldSim`), both on :class:`SimulatorBase`, which
+holds their shared constructor (level, split, variant, image size, render, expert).
 
 What a core provides (``Da`` action size, ``Dp`` proprio size, ``H x W`` image)::
 
@@ -35,12 +36,16 @@ Episodes: the adapters play episode ``offset + k * stride`` of the stream seeded
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from dipole_trl.envs.randomization import check_level, check_split
+
 __all__ = [
     "Simulator",
+    "SimulatorBase",
     "EpisodeStream",
     "NonFiniteActionError",
     "check_finite_action",
@@ -104,6 +109,64 @@ class Simulator(Protocol):
     def expert_action(self) -> np.ndarray: ...
 
     def close(self) -> None: ...
+
+
+class SimulatorBase(ABC):
+    """The constructor both suites' simulator cores share: names, checks and the settings.
+
+    A suite subclasses it, sets its class constants (``TASK``, ``MAX_STEPS``,
+    ``WORKSPACE``, ``IMAGE_SIZE``) and writes two hooks: :meth:`_check_variant` (the
+    zero-shot variants it accepts) and :meth:`_build` (its model, data and camera, from
+    the attributes set here).
+
+    Args:
+        level: ``"L0"``, ``"L1"`` or ``"L2"``.
+        split: ``"iid"`` or ``"ood"``.
+
+    Keyword Args:
+        image_size: side of the square RGB-D frames (``None``: the suite's ``IMAGE_SIZE``).
+        variant: a zero-shot variant the suite accepts, or ``None``.
+        render: ``False`` builds no camera (fast privileged rollouts).
+        expert: ``True`` builds the scripted expert (:meth:`expert_action`).
+
+    Raises:
+        ValueError: unknown level, split or variant (the message lists the valid ones).
+    """
+
+    TASK: str = ""
+    MAX_STEPS: int = 100
+    IMAGE_SIZE: int = 256
+    WORKSPACE: tuple[tuple[float, float, float], tuple[float, float, float]]
+
+    def __init__(
+        self,
+        level: str = "L0",
+        split: str = "iid",
+        *,
+        image_size: int | None = None,
+        variant: str | None = None,
+        render: bool = True,
+        expert: bool = False,
+    ) -> None:
+        self.level, self.split = check_level(level), check_split(split)
+        self.task = self.TASK
+        self.variant = self._check_variant(variant)
+        self.image_size = int(self.IMAGE_SIZE if image_size is None else image_size)
+        self.render, self.expert = render, expert
+        self.max_steps, self.workspace = self.MAX_STEPS, self.WORKSPACE
+        #: MuJoCo found the simulation unstable during this episode (and reset it).
+        self.unstable = False
+        self._build()
+
+    def _check_variant(self, variant: str | None) -> str | None:
+        """``variant`` if the suite accepts it; raises ``ValueError`` naming the valid ones."""
+        if variant is not None:
+            raise ValueError(f"variant: got {variant!r} for {self.TASK}, expected None")
+        return None
+
+    @abstractmethod
+    def _build(self) -> None:
+        """Builds the suite's model, data and camera from the checked settings."""
 
 
 class EpisodeStream:

@@ -28,15 +28,13 @@ import mujoco
 import numpy as np
 
 from dipole_trl.envs.camera import RgbdCamera, look_at_quat
-from dipole_trl.envs.core import check_finite_action
+from dipole_trl.envs.core import SimulatorBase, check_finite_action
 from dipole_trl.envs.experts import Waypoint, WaypointExpert
 from dipole_trl.envs.randomization import (
     APPEARANCE_POOLS,
     Appearance,
     CameraPose,
     CellPool,
-    check_level,
-    check_split,
     jitter_colour,
     sample_appearance,
     sample_camera,
@@ -90,8 +88,11 @@ _ACTION_HIGH = np.array(
 )
 
 
-class TabletopSim:
+class TabletopSim(SimulatorBase):
     """A tabletop task with a floating parallel-jaw gripper and one RGB-D camera.
+
+    The constructor is :class:`~dipole_trl.envs.core.SimulatorBase`'s; this class builds
+    the scene (:meth:`_build`) and accepts the variants of its task.
 
     Args:
         level: randomization level, ``"L0"``, ``"L1"`` or ``"L2"`` (see
@@ -118,6 +119,7 @@ class TabletopSim:
 
     TASK: str = ""
     MAX_STEPS: int = 100
+    IMAGE_SIZE: int = 256  # the paper's frames
     SUBSTEPS: int = 25
     CONTROL_DT: float = 0.05
     # The arm's speed limits per control step (0.8 m/s and 5 rad/s at 20 Hz); every
@@ -158,17 +160,7 @@ class TabletopSim:
     CAMERA_DOC = "one RGB-D camera; OpenGL axes; intrinsics and camera-to-world extrinsics per step"
     proprio_dim = 9
 
-    def __init__(
-        self,
-        level: str = "L0",
-        split: str = "iid",
-        *,
-        image_size: int = 256,
-        variant: str | None = None,
-        render: bool = True,
-        expert: bool = False,
-    ) -> None:
-        self.level, self.split = check_level(level), check_split(split)
+    def _check_variant(self, variant: str | None) -> str | None:
         if variant is not None:
             allowed = (
                 tuple(v for v in VARIANTS if v not in TASK_VARIANTS)
@@ -180,16 +172,10 @@ class TabletopSim:
                     f"unknown variant {variant!r}; valid variants for {self.TASK} are "
                     f"{list(allowed)}"
                 )
-        self.task = self.TASK
-        self.variant, self.image_size, self.render, self.expert = (
-            variant,
-            int(image_size),
-            render,
-            expert,
-        )
+        return variant
+
+    def _build(self) -> None:
         self.action_low, self.action_high = _ACTION_LOW.copy(), _ACTION_HIGH.copy()
-        self.max_steps = self.MAX_STEPS
-        self.workspace = self.WORKSPACE
         scene = SceneBuilder(self.TASK or type(self).__name__, offscreen=max(256, self.image_size))
         scene.add_room_and_table()
         scene.add_gripper()
@@ -199,15 +185,15 @@ class TabletopSim:
         self.data = mujoco.MjData(self.model)
         self._ids()
         self.camera = (
-            RgbdCamera(self.model, "front", self.image_size, self.image_size) if render else None
+            RgbdCamera(self.model, "front", self.image_size, self.image_size)
+            if self.render
+            else None
         )
         self.table_yaw = 0.0
         self.appearance: Appearance | None = None
         self.camera_pose: CameraPose | None = None
         self._expert: WaypointExpert | None = None
         self._steps = 0
-        #: MuJoCo found the simulation unstable during this episode (and reset it).
-        self.unstable = False
 
     # ------------------------------------------------------------------ hooks
     def _build_task(self, scene: SceneBuilder) -> None:

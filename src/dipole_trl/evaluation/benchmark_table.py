@@ -36,7 +36,7 @@ from dipole_trl.envs.make import TASKS, make_base_env
 from dipole_trl.envs.randomization import LEVELS, SPLITS
 from dipole_trl.envs.tabletop import TASK_VARIANTS, VARIANTS
 from dipole_trl.evaluation.blind import mean_action_sequence
-from dipole_trl.evaluation.suite import Cell, run_suite
+from dipole_trl.evaluation.suite import EvalCase, run_suite
 
 __all__ = ["BEGIN", "END", "expert_demonstrations", "main", "table_rows"]
 
@@ -67,23 +67,23 @@ def expert_demonstrations(
 def table_rows(task: str, level: str, episodes: int, *, seed: int = 42, variants=()) -> list[dict]:
     """Expert and blind rows of a task and level (both splits), expert rows of ``variants``."""
     demos = expert_demonstrations(task, level, episodes, seed=seed)
-    cells = [Cell(task, level, split, trials=episodes) for split in SPLITS]
+    cases = [EvalCase(task, level, split, trials=episodes) for split in SPLITS]
     rows = run_suite(
         None,
-        cells,
+        cases,
         seed=seed,
         baselines=["expert", "blind"],
         demonstrations=mean_action_sequence(demos),
         progress=False,
     )
     layouts = [v for v in variants if v in getattr(TASKS[task], "LAYOUT_VARIANTS", ())]
-    variant_cells = [Cell(task, "L0", "iid", v, trials=episodes) for v in variants if v not in layouts]
-    rows += run_suite(None, variant_cells, seed=seed, baselines=["expert"], progress=False)
+    variant_cases = [EvalCase(task, "L0", "iid", v, trials=episodes) for v in variants if v not in layouts]
+    rows += run_suite(None, variant_cases, seed=seed, baselines=["expert"], progress=False)
     for v in layouts:  # a layout one trains on: expert and blind rows, both splits
         demos = expert_demonstrations(task, "L0", episodes, seed=seed, variant=v)
         rows += run_suite(
             None,
-            [Cell(task, "L0", split, v, trials=episodes) for split in SPLITS],
+            [EvalCase(task, "L0", split, v, trials=episodes) for split in SPLITS],
             seed=seed,
             baselines=["expert", "blind"],
             demonstrations=mean_action_sequence(demos),

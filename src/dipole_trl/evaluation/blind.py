@@ -16,6 +16,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
 from dipole_trl.evaluation.rollout import _run
+from dipole_trl.executor import EpisodeExecutor
 from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY
 
 __all__ = ["blind_replay", "mean_action_sequence"]
@@ -146,11 +147,13 @@ def blind_replay(
         history_keys=(),
     )
     try:
+        executor = EpisodeExecutor(
+            _OpenLoop(actions), n_obs_steps=1, n_action_steps=1, batch_size=env.batch_size[0]
+        )
         counter = _run(
             env,
-            _OpenLoop(actions),
+            executor,
             num_trials=num_trials,
-            n_action_steps=1,
             desc=f"blind {task} {level} {split}",
             progress=progress,
         )

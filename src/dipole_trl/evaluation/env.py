@@ -1,22 +1,22 @@
-"""Batched evaluation envs: disjoint episodes of one seeded stream, with observation history.
+"""Batched evaluation envs: disjoint episodes of one seeded stream.
 
 :func:`make_eval_env` steps ``K`` benchmark envs as one batch; sub-env ``i`` plays
-episodes ``i, i + K, i + 2K, ...`` of the stream seeded with ``seed``. For every
-observation the policy reads, TorchRL's ``CatFrames`` keeps the last ``To`` frames at
-``("history", name)`` ``[K, To, ...]``, padded at reset by repeating the first frame
-(Diffusion Policy's convention)::
+episodes ``i, i + K, i + 2K, ...`` of the stream seeded with ``seed``. Its observations
+sit at the stock keys (``("observation", name)`` ``[K, ...]``, the current frame): the
+evaluation's lockstep loop keeps the observation history in its
+:class:`~dipole_trl.executor.EpisodeExecutor`, as the robot runner does. Asked for
+``n_obs_steps``, the env stacks the history itself with TorchRL's ``CatFrames``, in place
+(``("observation", name)`` ``[K, To, ...]``), padded at reset by repeating the first
+frame (Diffusion Policy's convention)::
 
     env step         reset   1      2      3     (To = 3)
     history slot 0    o0     o0     o0     o1
     history slot 1    o0     o0     o1     o2
-    history slot 2    o0     o1     o2     o3    = ("observation", name), the current frame
+    history slot 2    o0     o1     o2     o3    (the current frame)
 
-The history sits beside the current frame (which the video writer reads);
-:class:`HistoryReader` is the thin key mapping that hands a policy its ``in_keys``
-(``("observation", name)`` ``[*B, To, ...]``) from those entries. ``CatFrames`` writing
-in place (out key = in key) also holds through staggered resets (``tests/test_eval.py``):
-:func:`make_policy_env` writes the history at the policy's own keys, for TorchRL's actor
-wrappers as they are.
+That is what a TorchRL actor wrapper reads as it is (:func:`make_policy_env`, the
+``Collector`` path of :func:`~dipole_trl.evaluation.evaluate`); in-place ``CatFrames``
+holds through staggered partial resets (``tests/test_eval.py``).
 """
 
 from __future__ import annotations
@@ -25,14 +25,12 @@ import functools
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.envs import (
     CatFrames,
     Compose,
     EnvBase,
-    ExcludeTransform,
     InitTracker,
     ParallelEnv,
     SerialEnv,
@@ -54,11 +52,8 @@ from dipole_trl.keys import (
 __all__ = [
     "EVAL_SEED",
     "EVAL_STREAM_OFFSET",
-    "HISTORY_KEY",
     "HISTORY_CANDIDATES",
     "STEP_COUNT_KEY",
-    "HistoryReader",
-    "history_key",
     "make_eval_env",
     "make_policy_env",
 ]
@@ -69,22 +64,8 @@ __all__ = [
 EVAL_STREAM_OFFSET = 2**31
 #: The default evaluation stream: that of the default seed 42.
 EVAL_SEED = EVAL_STREAM_OFFSET + 42
-#: Root of the stacked observation history written by :func:`make_eval_env`.
-HISTORY_KEY = "history"
 #: Observations stacked by default (those present in the env are kept).
 HISTORY_CANDIDATES: tuple[NestedKey, ...] = (RGB_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY)
-_STAGING_KEY = "_history_frame"  # one-frame [1, ...] copies that CatFrames concatenates
-
-
-def history_key(key: NestedKey) -> NestedKey:
-    """Where :func:`make_eval_env` writes the history of an observation key.
-
-    Examples:
-        >>> history_key(("observation", "rgb"))
-        ('history', 'rgb')
-    """
-    key = (key,) if isinstance(key, str) else tuple(key)
-    return (HISTORY_KEY, *(key[1:] if key[0] == OBS_KEY and len(key) > 1 else key))
 
 
 class _KeepsThreadCount:
@@ -149,29 +130,14 @@ def _make_sub_env(
     return env
 
 
-def _history_transforms(
-    env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: int, in_place: bool = False
-) -> list:
-    """UnsqueezeTransform + CatFrames per key: ``[*B, ...]`` -> ``("history", name) [*B, To, ...]``
-    (``in_place``: -> the key itself, ``[*B, To, ...]``)."""
+def _history_transforms(env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: int) -> list:
+    """UnsqueezeTransform + in-place CatFrames per key: ``[*B, ...]`` -> ``[*B, To, ...]``."""
     spec = env.observation_spec
-    out, staged = [], []
+    out = []
     for key in keys:
         dim = -(spec[key].ndim - env.batch_dims + 1)  # stack before the frame's own dims
-        if in_place:
-            out.append(UnsqueezeTransform(dim, in_keys=[key], out_keys=[key]))
-            out.append(CatFrames(n_obs_steps, dim=dim, in_keys=[key], padding="same"))
-            continue
-        frame = (_STAGING_KEY, *history_key(key)[1:])
-        staged.append(frame)
-        out.append(UnsqueezeTransform(dim, in_keys=[key], out_keys=[frame]))
-        out.append(
-            CatFrames(
-                n_obs_steps, dim=dim, in_keys=[frame], out_keys=[history_key(key)], padding="same"
-            )
-        )
-    if staged:
-        out.append(ExcludeTransform(*staged))
+        out.append(UnsqueezeTransform(dim, in_keys=[key], out_keys=[key]))
+        out.append(CatFrames(n_obs_steps, dim=dim, in_keys=[key], padding="same"))
     return out
 
 
@@ -181,7 +147,7 @@ def make_eval_env(
     split: str = "iid",
     *,
     num_envs: int = 10,
-    n_obs_steps: int = 2,
+    n_obs_steps: int | None = None,
     image_size: int = 84,
     num_points: int = 512,
     seed: int = EVAL_SEED,
@@ -193,9 +159,8 @@ def make_eval_env(
     expert: bool = False,
     end_on_success: bool = True,
     device: str | torch.device = "cpu",
-    history_in_place: bool = False,
 ) -> TransformedEnv:
-    """A batch of ``num_envs`` benchmark envs playing disjoint episodes, with observation history.
+    """A batch of ``num_envs`` benchmark envs playing disjoint episodes.
 
     Sub-env ``i`` is ``make_env(task, level, split, seed=seed, episode_offset=i,
     episode_stride=num_envs)``: it plays episodes ``i, i + K, i + 2K, ...`` of the seeded
@@ -203,29 +168,31 @@ def make_eval_env(
     order they finish in. Transforms on the batch: :class:`~torchrl.envs.InitTracker`
     (``"is_init"``, for :class:`~torchrl.modules.MultiStepActorWrapper`),
     :class:`~torchrl.envs.StepCounter` (``"step_count"``, truncation at ``max_steps``),
-    and for every history key a :class:`~torchrl.envs.CatFrames` stacking the last
-    ``To`` frames at ``history_key(key)``; at reset the history repeats the first frame
-    (Diffusion Policy's convention)::
+    and, given ``n_obs_steps``, for every history key a :class:`~torchrl.envs.CatFrames`
+    stacking the last ``To`` frames at the key itself (after a reset: the first frame
+    repeated, Diffusion Policy's convention)::
 
-        ("observation", "rgb")          uint8    [K, 3, H, W]     the current frame
-        ("history", "rgb")              uint8    [K, To, 3, H, W] frames t-To+1 .. t
-        ("history", "point_cloud")      float32  [K, To, N, 3]
-        ("history", "proprio")          float32  [K, To, 9]
-        "is_init", "step_count", "done", "success", ...          [K, 1]
+        n_obs_steps=None                       n_obs_steps=To
+        ("observation", "rgb")  uint8 [K, 3, H, W]    [K, To, 3, H, W]  frames t-To+1 .. t
+        ("observation", "point_cloud")  [K, N, 3]     [K, To, N, 3]
+        ("observation", "proprio")      [K, 9]        [K, To, 9]
+        "is_init", "step_count", "done", "success", ...                 [K, 1]
 
     Args:
         task, level, split: as in :func:`dipole_trl.envs.make_env`.
 
     Keyword Args:
         num_envs: ``K`` sub-envs.
-        n_obs_steps: ``To`` frames of history (the policy's ``n_obs_steps``).
+        n_obs_steps: ``To`` frames of history stacked by the env (what TorchRL's actor
+            wrappers read); ``None`` (default): the current frame only, as the
+            evaluation's :class:`~dipole_trl.executor.EpisodeExecutor` keeps the history.
         image_size, num_points: observation sizes (the policy's).
         seed: seeds the episode stream (default :data:`EVAL_SEED`).
         parallel: ``ParallelEnv`` (one process per sub-env; scripts need an
             ``if __name__ == "__main__":`` guard) instead of ``SerialEnv``.
         variant: a zero-shot variant of :data:`dipole_trl.envs.VARIANTS`.
         history_keys: observations to stack (default: those of
-            :data:`HISTORY_CANDIDATES` that the env yields).
+            :data:`HISTORY_CANDIDATES` that the env yields); each must be one of the env.
         max_steps: truncate episodes after this many steps (default: the task's own
             ``MAX_STEPS``).
         render: ``False`` builds camera-less envs (proprio only; the blind baseline).
@@ -237,21 +204,17 @@ def make_eval_env(
             batch in lockstep either way (sub-envs that finish inside a chunk wait for
             its end to reset).
         device: torch device of the envs.
-        history_in_place: write each history at its own key (``("observation", "rgb")``
-            ``[K, To, 3, H, W]``, no current-frame entry), what a policy reads directly
-            (:func:`make_policy_env`); ``False`` (default): at ``history_key(key)``,
-            beside the current frame.
 
     Examples:
         >>> env = make_eval_env("close_box", num_envs=2, n_obs_steps=2, image_size=32,
         ...                     num_points=64)
         >>> td = env.reset()
-        >>> td["history", "rgb"].shape
+        >>> td["observation", "rgb"].shape
         torch.Size([2, 2, 3, 32, 32])
-        >>> bool((td["history", "rgb"][:, 0] == td["history", "rgb"][:, 1]).all())
+        >>> bool((td["observation", "rgb"][:, 0] == td["observation", "rgb"][:, 1]).all())
         True
     """
-    if num_envs < 1 or n_obs_steps < 1:
+    if num_envs < 1 or (n_obs_steps is not None and n_obs_steps < 1):
         raise ValueError(
             f"num_envs / n_obs_steps: got {num_envs} / {n_obs_steps}, expected both >= 1"
         )
@@ -286,9 +249,8 @@ def make_eval_env(
                 f"history_keys {missing} are not observations of the env; it has {present}"
             )
     transforms = [InitTracker(), StepCounter(max_steps)]
-    transforms += _history_transforms(
-        batched, list(history_keys), n_obs_steps, in_place=history_in_place
-    )
+    if n_obs_steps is not None:
+        transforms += _history_transforms(batched, list(history_keys), n_obs_steps)
     return TransformedEnv(batched, Compose(*transforms))
 
 
@@ -344,59 +306,5 @@ def make_policy_env(
         num_points=config.num_points,
         seed=seed,
         history_keys=observed,
-        history_in_place=True,
         **kwargs,
     )
-
-
-class HistoryReader(TensorDictModuleBase):
-    """Calls a policy on the history entries of :func:`make_eval_env`: the key mapping.
-
-    Each ``in_key`` of ``policy`` is read from ``history_key(in_key)`` when the input
-    holds it (``("observation", "rgb")`` <- ``("history", "rgb")``, ``[*B, To, ...]``),
-    otherwise from ``in_key`` itself, and moved to the device of the policy's parameters;
-    the policy's ``out_keys`` are written back into the input, on its device.
-
-    Args:
-        policy: a TensorDict module with ``in_keys`` and ``out_keys``.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from tensordict.nn import TensorDictModule
-        >>> last = TensorDictModule(lambda x: x[:, -1:], in_keys=[("observation", "proprio")],
-        ...                         out_keys=["action_chunk"])
-        >>> td = TensorDict({("history", "proprio"): torch.arange(6.).view(1, 2, 3)}, [1])
-        >>> HistoryReader(last)(td)["action_chunk"]
-        tensor([[[3., 4., 5.]]])
-    """
-
-    def __init__(self, policy: TensorDictModuleBase) -> None:
-        super().__init__()
-        self.policy = policy
-        self.in_keys = [history_key(k) for k in policy.in_keys] + list(policy.in_keys)
-        self.out_keys = list(policy.out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        param = next(iter(self.policy.parameters()), None)
-        device = None if param is None else param.device  # a GPU policy: only its inputs move
-        inputs = {}
-        for key in self.policy.in_keys:
-            value = tensordict.get(history_key(key), default=None)
-            if value is None:
-                value = tensordict.get(key, default=None)
-            if value is None:
-                present = sorted(str(k) for k in tensordict.keys(True, True))
-                raise KeyError(
-                    f"the policy reads {key!r}: neither {history_key(key)!r} nor {key!r} is in "
-                    f"the env output, which holds {present}"
-                )
-            inputs[key] = value
-        td = TensorDict(inputs, batch_size=tensordict.batch_size, device=tensordict.device)
-        out = self.policy(td if device is None else td.to(device))
-        for key in self.policy.out_keys:
-            value = out.get(key)
-            if device is not None and tensordict.device is not None:
-                value = value.to(tensordict.device)
-            tensordict.set(key, value)
-        return tensordict

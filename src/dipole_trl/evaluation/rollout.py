@@ -1,24 +1,29 @@
 """Closed-loop evaluation of a policy in lockstep chunks, counting exact trials.
 
-:func:`evaluate` steps :func:`~dipole_trl.evaluation.env.make_eval_env`'s batch chunk by
-chunk: at every boundary the policy predicts ``"action_chunk"`` ``[K, Ta, Da]`` for the
-whole batch, the next ``Ta`` steps execute it, and a sub-env whose episode ends inside a
-chunk waits, unstepped, for the boundary to reset (timing below). Episode ``k`` of the
-stream is sub-env ``k mod K``'s ``k // K``-th episode; episodes ``0 .. num_trials - 1``
-are counted, each once, at their first done, so the set of trials depends only on
-``seed`` and ``num_trials``::
+:func:`evaluate` steps :func:`~dipole_trl.evaluation.env.make_eval_env`'s batch through
+an :class:`~dipole_trl.executor.EpisodeExecutor` (the observation history and the chunk
+execution the robot runner uses too): at every chunk boundary the policy predicts for the
+whole batch, the next ``Ta`` steps execute the chunk, and a sub-env whose episode ends
+inside a chunk waits, unstepped, for the boundary to reset (timing below). Episode ``k``
+of the stream is sub-env ``k mod K``'s ``k // K``-th episode; episodes
+``0 .. num_trials - 1`` are counted, each once, at their first done, so the set of trials
+depends only on ``seed`` and ``num_trials``::
 
-    step            0 1 2 3 4 5 6 7 8 9 ...    (Ta = 4)
+    step            0 1 2 3 4 5 6 7 8 9 ...    (Ta = 4, mode="plain")
     policy call     ^       ^       ^          one call, whole batch, at each boundary
     sub-env 0       a a a a a a a a a a        episode 0 plays on
     sub-env 1       a a a a a a . . a a        episode 1 ends at step 5, parked (.),
                                     ^          episode 1 + K starts at the boundary
 
+With ``mode="ensemble"`` every step is a boundary; with ``mode="async"`` the boundaries
+are the switches between chunks.
+
 ``loop="collector"`` runs the same episodes through TorchRL's own pieces instead: a
-:class:`~torchrl.collectors.Collector` stepping the batch with a
-:class:`~torchrl.modules.MultiStepActorWrapper` executing the chunks. It counts the same
-episodes (tested); a finished sub-env resets at once there, so after resets at different
-steps the policy is queried on sub-batches (more, smaller calls).
+:class:`~torchrl.collectors.Collector` stepping the batch (its history stacked in place
+by ``CatFrames``) with a :class:`~torchrl.modules.MultiStepActorWrapper` executing the
+chunks: the test of the TorchRL contract. It counts the same episodes (tested); a
+finished sub-env resets at once there, so after resets at different steps the policy is
+queried on sub-batches (more, smaller calls).
 """
 
 from __future__ import annotations
@@ -42,7 +47,8 @@ from torchrl.modules import MultiStepActorWrapper
 from tqdm import tqdm
 
 from dipole_trl.envs.observation import EPISODE_KEY
-from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, HistoryReader, make_eval_env
+from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
+from dipole_trl.executor import CHUNK_MODES, ChunkMode, EpisodeExecutor
 from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY, OBS_KEY, RGB_KEY
 from dipole_trl.modules.condition import MaskedModality
 
@@ -54,6 +60,11 @@ LOOPS = ("lockstep", "collector")
 logger = logging.getLogger(__name__)
 
 _VIDEO_FPS = 20  # the tasks' control rate (CONTROL_DT = 0.05 s)
+
+
+def _frame(rgb: torch.Tensor) -> np.ndarray:
+    """A video frame ``[H, W, 3]`` from ``[3, H, W]`` or a stacked history ``[To, 3, H, W]``."""
+    return (rgb[-1] if rgb.ndim == 4 else rgb).permute(1, 2, 0).numpy()
 
 
 class _EpisodeCounter:
@@ -111,13 +122,13 @@ class _EpisodeCounter:
             for t in range(done.shape[1]):
                 episode = self.episode_of(i)
                 if rgb is not None and episode < self.num_videos:
-                    self.frames.setdefault(episode, []).append(rgb[i, t].permute(1, 2, 0).numpy())
+                    self.frames.setdefault(episode, []).append(_frame(rgb[i, t]))
                 if success[i, t] and self.hit[i] is None:  # success may latch (lockstep envs)
                     self.hit[i] = int(steps[i, t])
                 if not done[i, t]:
                     continue
                 if rgb is not None and episode in self.frames:
-                    self.frames[episode].append(next_rgb[i, t].permute(1, 2, 0).numpy())
+                    self.frames[episode].append(_frame(next_rgb[i, t]))
                     self.videos[episode] = np.stack(self.frames.pop(episode))
                 if episode < self.num_trials and episode not in self.success:
                     self.success[episode] = bool(success[i, t])
@@ -155,22 +166,22 @@ class _EpisodeCounter:
 
 def _run(
     env: EnvBase,
-    actor: TensorDictModuleBase,
+    executor: EpisodeExecutor,
     *,
     num_trials: int,
-    n_action_steps: int,
     desc: str,
     progress: bool,
     num_videos: int = 0,
 ) -> _EpisodeCounter:
-    """Steps ``env`` chunk by chunk, in lockstep, until ``num_trials`` episodes are counted.
+    """Steps ``env`` through ``executor``, in lockstep, until ``num_trials`` episodes are counted.
 
-    At every chunk boundary ``actor`` writes ``"action_chunk"`` ``[K, Ta, Da]`` for the
-    whole batch; the next ``Ta`` steps execute it. A sub-env whose episode ends inside the
-    chunk is parked (not stepped: TorchRL's partial ``"_step"``) and reset at the
-    boundary, so every episode starts at a boundary, sees the chunks it would see alone,
-    and every call denoises the full batch. The chunk ends early when no sub-env is left
-    stepping. A sub-env whose next episode would not be counted stays parked.
+    Every step the executor turns the batch's observations into one action per sub-env
+    (calling the policy on the whole batch when a chunk starts). A sub-env whose episode
+    ends between boundaries (:attr:`~dipole_trl.executor.EpisodeExecutor.at_boundary`)
+    is parked (not stepped: TorchRL's partial ``"_step"``) and reset at the next one, so
+    every episode starts at a boundary, sees the chunks it would see alone, and every
+    call denoises the full batch. A sub-env whose next episode would not be counted stays
+    parked.
 
     Why not a ``Collector``: it resets a finished sub-env at once (``reset_when_done``),
     which puts it out of phase with the batch, and ``MultiStepActorWrapper`` then queries
@@ -185,35 +196,31 @@ def _run(
     bar = tqdm(total=num_trials, desc=desc, unit="ep", disable=not progress, dynamic_ncols=True)
     try:
         td = env.reset()
+        executor.reset()
         playing = torch.tensor([counted(i) for i in range(num_envs)])
+        stepping = playing.clone()
         while playing.any() and not counter.finished:
-            td = actor(td)
-            chunk = td.get(ACTION_CHUNK_KEY)
-            if chunk.shape[:2] != (num_envs, n_action_steps):
-                raise ValueError(
-                    f"{ACTION_CHUNK_KEY!r}: got shape {list(chunk.shape)}, expected "
-                    f"[K={num_envs}, Ta={n_action_steps}, Da]"
-                )
-            stepping = playing.clone()
-            for j in range(n_action_steps):
-                td.set(ACTION_KEY, chunk[:, j])
-                td.set("_step", stepping.clone())  # parked sub-envs are not stepped
-                td = env.step(td)
-                new = counter.update(td, stepping)
-                if new:
-                    rate = sum(counter.success.values()) / len(counter.success)
-                    bar.set_postfix(success=f"{rate:.2f}", refresh=False)
-                    bar.update(new)
-                stepping &= ~td.get(("next", "done")).reshape(num_envs).cpu()
-                td = step_mdp(td)
-                if not stepping.any():
-                    break
-            # the boundary: finished sub-envs with an episode left to count start it now
+            td.set(ACTION_KEY, executor.act(td))
+            td.set("_step", stepping.clone())  # parked sub-envs are not stepped
+            td = env.step(td)
+            new = counter.update(td, stepping)
+            if new:
+                rate = sum(counter.success.values()) / len(counter.success)
+                bar.set_postfix(success=f"{rate:.2f}", refresh=False)
+                bar.update(new)
+            stepping &= ~td.get(("next", "done")).reshape(num_envs).cpu()
+            td = step_mdp(td)
+            if not (executor.at_boundary or not stepping.any()):
+                continue
+            # a boundary: finished sub-envs with an episode left to count start it now
             restart = playing & ~stepping & torch.tensor([counted(i) for i in range(num_envs)])
             playing = stepping | restart
             if restart.any():
                 td.set("_reset", restart.reshape(num_envs, 1).to(td.device))
                 td = env.reset(td)
+                # the sub-envs left parked start over too: the whole batch stays in phase
+                executor.reset(restart | ~playing)
+            stepping = playing.clone()
     finally:
         bar.close()
     return counter
@@ -230,7 +237,8 @@ def _run_collector(
     num_videos: int = 0,
     policy_device: torch.device | None = None,
 ) -> _EpisodeCounter:
-    """The same count through a TorchRL ``Collector`` and ``MultiStepActorWrapper``."""
+    """The same count through a TorchRL ``Collector`` and ``MultiStepActorWrapper`` (``env``
+    stacks the history in place: the policy reads it as it is)."""
     counter = _EpisodeCounter(env.batch_size[0], num_trials, num_videos=num_videos)
     chunked = MultiStepActorWrapper(
         actor, n_steps=n_action_steps, action_keys=[ACTION_KEY], chunk_keys=[ACTION_CHUNK_KEY]
@@ -308,14 +316,18 @@ def evaluate(
     num_points: int | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
     loop: Literal["lockstep", "collector"] = "lockstep",
+    mode: ChunkMode = "plain",
+    ensemble_decay: float = 0.01,
+    replan_margin: int | None = None,
 ) -> dict[str, Any]:
     """Success rate of ``policy`` over episodes ``0 .. num_trials - 1`` of a seeded stream.
 
     The policy runs closed loop on :func:`make_eval_env`'s batch, in lockstep chunks
-    (module docstring): at every chunk boundary it predicts ``"action_chunk"``
-    ``[K, Ta, Da]`` for the whole batch, and the next ``n_action_steps`` steps execute
-    it; a sub-env whose episode ends inside a chunk is parked, unstepped, until the
-    boundary, where it starts its next episode. Each episode counts once, at its first
+    through an :class:`~dipole_trl.executor.EpisodeExecutor` (module docstring): at
+    every chunk boundary it predicts ``"action_chunk"`` ``[K, Ta, Da]`` for the whole
+    batch, and the next ``n_action_steps`` steps execute it (``mode="plain"``); a sub-env
+    whose episode ends inside a chunk is parked, unstepped, until the boundary, where it
+    starts its next episode. Each episode counts once, at its first
     done; success is its ``"success"`` flag there. During the run the policy is in eval
     mode, inside ``policy.masked(masked_modality)``, on the device it is on (only its
     inputs move there; the envs step on the CPU), and torch's RNG is forked and seeded
@@ -323,8 +335,9 @@ def evaluate(
 
     Args:
         policy: a :class:`~dipole_trl.policy.DiffusionPolicy`, or any TensorDict module
-            writing ``"action_chunk"`` ``[*B, Ta, Da]`` from the keys it reads
-            (observation keys come from the history, see :class:`HistoryReader`).
+            writing ``"action_chunk"`` ``[*B, Ta, Da]`` (or ``"action_pred"``
+            ``[*B, T, Da]``) from the keys it reads (its ``("observation", ...)`` keys as a
+            history ``[*B, To, ...]``, the others as the env gives them).
 
     Keyword Args:
         task, level, split: the benchmark cell.
@@ -349,6 +362,12 @@ def evaluate(
         loop: ``"lockstep"`` (default: whole-batch policy calls, module docstring) or
             ``"collector"`` (a TorchRL ``Collector`` with ``MultiStepActorWrapper``, as a
             TorchRL pipeline would run it); both count the same episodes.
+        mode: the chunk transitions of the executor (``"plain"``, ``"ensemble"``,
+            ``"async"``: :mod:`dipole_trl.executor`), the robot runner's ``mode``;
+            ``"ensemble"`` and ``"async"`` need the policy's ``horizon`` and
+            ``"action_pred"``, and the lockstep loop.
+        ensemble_decay, replan_margin: of ``"ensemble"`` / ``"async"``, as in
+            :class:`~dipole_trl.executor.EpisodeExecutor`.
 
     Returns:
         ``{"task", "level", "split", "variant", "masked", "trials",
@@ -375,6 +394,13 @@ def evaluate(
         raise ValueError(f"num_trials: got {num_trials}, expected >= 1")
     if loop not in LOOPS:
         raise ValueError(f"loop: got {loop!r}, expected one of {LOOPS}")
+    if mode not in CHUNK_MODES:
+        raise ValueError(f"mode: got {mode!r}, expected one of {CHUNK_MODES}")
+    if loop == "collector" and mode != "plain":
+        raise ValueError(
+            f"mode={mode!r} runs in the lockstep loop; loop='collector' executes chunks with "
+            "MultiStepActorWrapper, i.e. mode='plain'"
+        )
     if masked_modality not in MaskedModality.__args__:
         raise ValueError(
             f"masked_modality: got {masked_modality!r}, expected one of {MaskedModality.__args__}"
@@ -399,22 +425,25 @@ def evaluate(
 
     n_obs_steps = attr(n_obs_steps, "n_obs_steps")
     n_action_steps = attr(n_action_steps, "n_action_steps")
+    horizon = attr(None, "horizon") if mode != "plain" else None
     if masked_modality != "none" and hasattr(policy, "masked"):
         with policy.masked(masked_modality):  # refused here, before any env is built
             pass
     start = time.perf_counter()
     env_kwargs = dict(env_kwargs or {})
-    # stack only the observations the policy reads (other keys, e.g. "expert_action", are
-    # read as they are); a missing one is refused by make_eval_env with the keys it has
-    env_kwargs.setdefault(
-        "history_keys", [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == OBS_KEY]
-    )
+    # the history holds only the observations the policy reads (other keys, e.g.
+    # "expert_action", are read as they are); a missing one is refused by make_eval_env
+    # with the keys it has
+    history_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == OBS_KEY]
+    env_kwargs.setdefault("history_keys", history_keys)
     env = make_eval_env(
         task,
         level,
         split,
         num_envs=min(num_envs, num_trials),
-        n_obs_steps=n_obs_steps,
+        # the Collector's actor reads the history from the env (CatFrames, in place); the
+        # lockstep loop's executor keeps it itself, from the current frames
+        n_obs_steps=n_obs_steps if loop == "collector" else None,
         image_size=attr(image_size, "image_size"),
         num_points=attr(num_points, "num_points"),
         seed=seed,
@@ -433,15 +462,30 @@ def evaluate(
             torch.manual_seed(seed)
             run = dict(
                 num_trials=num_trials,
-                n_action_steps=n_action_steps,
                 desc=f"eval {task} {level} {split} mask={masked_modality}",
                 progress=progress,
                 num_videos=num_videos if video_dir is not None else 0,
             )
             if loop == "lockstep":
-                counter = _run(env, HistoryReader(policy), **run)
+                executor = EpisodeExecutor(
+                    policy,
+                    n_obs_steps=n_obs_steps,
+                    n_action_steps=n_action_steps,
+                    horizon=horizon,
+                    batch_size=env.batch_size[0],
+                    mode=mode,
+                    history_keys=env_kwargs["history_keys"],
+                    ensemble_decay=ensemble_decay,
+                    replan_margin=replan_margin,
+                )
+                try:
+                    counter = _run(env, executor, **run)
+                finally:
+                    executor.close()
             else:
-                counter = _run_collector(env, HistoryReader(policy), policy_device=device, **run)
+                counter = _run_collector(
+                    env, policy, n_action_steps=n_action_steps, policy_device=device, **run
+                )
     finally:
         policy.train(was_training)
         env.close()

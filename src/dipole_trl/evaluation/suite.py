@@ -1,9 +1,9 @@
-"""The evaluation suite: a list of cells -> result rows, for a policy and its baselines.
+"""The evaluation suite: a list of cases -> result rows, for a policy and its baselines.
 
 Both recipes, the benchmark's expert / blind table and the experiment grid call
-:func:`run_suite`, so the same cell and seed give the same row wherever it is run.
+:func:`run_suite`, so the same case and seed give the same row wherever it is run.
 
-A **cell** is ``(task, level, split, variant, masked, trials)``. For every cell the
+A **case** is ``(task, level, split, variant, masked, trials)``. For every case the
 policy is evaluated (with that modality masked, through :meth:`DiffusionPolicy.masked`);
 for every distinct ``(task, level, split, variant)`` the baselines asked for are
 evaluated once on the same episodes:
@@ -23,50 +23,41 @@ masking of a run play the same evaluation episodes.
 
 Row (JSON-safe dict)::
 
-    task, level, split, variant     the cell (variant None: the standard scenes)
+    task, level, split, variant     the case (variant None: the standard scenes)
     masked                          None, "rgb", "point_cloud" or "both"
     policy                          "trained", "untrained", "blind" or "expert"
     model                           the policy's model name (None for blind / expert)
     trials, successes, success_rate, mean_episode_length, seconds, stream
 
-:func:`write_results` stores rows with the run's description as ``results.json``
-(``{"format": "dipole_trl.results", "version": 1, ..., "rows": [...]}``), atomically.
+:func:`dipole_trl.results_schema.write_results` stores rows with the run's description
+as ``results.json`` (``{"format": "dipole_trl.results", "version": 1, ..., "rows": [...]}``),
+atomically; :func:`dipole_trl.results_schema.read_results` reads it back.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from dipole_trl.atomic import write_json_atomic
-from dipole_trl.envs.make import benchmark_version_of
 from dipole_trl.envs.observation import EXPERT_ACTION_KEY
-from dipole_trl.envs.tabletop import BENCHMARK_VERSION
 from dipole_trl.evaluation.blind import blind_replay
 from dipole_trl.evaluation.env import EVAL_STREAM_OFFSET
 from dipole_trl.evaluation.rollout import evaluate
-from dipole_trl.experiments.results import RESULTS_FORMAT, RESULTS_VERSION
 from dipole_trl.keys import ACTION_CHUNK_KEY
 
 __all__ = [
     "BASELINES",
-    "read_results",
-    "Cell",
+    "EvalCase",
     "EVAL_STREAM_OFFSET",
     "ExpertActor",
-    "RESULTS_FORMAT",
-    "RESULTS_VERSION",
     "eval_stream",
-    "make_cells",
+    "make_cases",
     "run_suite",
-    "write_results",
 ]
 
 Baseline = Literal["untrained", "blind", "expert"]
@@ -87,8 +78,9 @@ def eval_stream(seed: int) -> int:
 
 
 @dataclass(frozen=True)
-class Cell:
-    """One evaluation setting: ``trials`` episodes of a task, level, split (and variant)."""
+class EvalCase:
+    """One evaluation case: ``trials`` episodes of a task, level, split (and variant), with
+    one modality masked (``"none"``: the full observation)."""
 
     task: str
     level: str = "L0"
@@ -99,11 +91,11 @@ class Cell:
 
     @property
     def scene(self) -> tuple[str, str, str, str | None]:
-        """The episodes this cell plays: ``(task, level, split, variant)``."""
+        """The episodes this case plays: ``(task, level, split, variant)``."""
         return self.task, self.level, self.split, self.variant
 
 
-def make_cells(
+def make_cases(
     tasks: str | Sequence[str],
     levels: str | Sequence[str] = "L0",
     *,
@@ -111,12 +103,12 @@ def make_cells(
     masked: Sequence[str] = ("none",),
     variants: Sequence[str | None] = (None,),
     trials: int = 100,
-) -> list[Cell]:
+) -> list[EvalCase]:
     """The product of tasks x levels x variants x splits x maskings, in that order."""
     tasks = [tasks] if isinstance(tasks, str) else list(tasks)
     levels = [levels] if isinstance(levels, str) else list(levels)
     return [
-        Cell(t, lv, s, v, m, trials)
+        EvalCase(t, lv, s, v, m, trials)
         for t in tasks
         for lv in levels
         for v in variants
@@ -160,7 +152,7 @@ def _row(result: Mapping[str, Any], *, policy: str, model: str | None, stream: i
 
 def run_suite(
     policy: TensorDictModuleBase | None,
-    cells: Sequence[Cell],
+    cases: Sequence[EvalCase],
     *,
     seed: int = 42,
     baselines: Sequence[Baseline] = (),
@@ -174,12 +166,12 @@ def run_suite(
     max_steps: int | None = None,
     baseline_trials: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Evaluates ``policy`` on every cell and the baselines once per scene; returns the rows.
+    """Evaluates ``policy`` on every case and the baselines once per scene; returns the rows.
 
     Args:
         policy: a :class:`~dipole_trl.policy.DiffusionPolicy` (evaluated on the device it
             is on), or ``None`` to run baselines only (the benchmark table).
-        cells: what to evaluate (:func:`make_cells`).
+        cases: what to evaluate (:func:`make_cases`).
 
     Keyword Args:
         seed: the run's seed; episodes come from :func:`eval_stream` ``(seed)``.
@@ -190,13 +182,13 @@ def run_suite(
         num_envs, parallel, progress, max_steps: as in :func:`evaluate`.
         video_dir, num_videos: rollout videos of the unmasked policy rows.
         baseline_trials: at most this many trials for the baseline rows (the first episodes
-            of the same stream); ``None``: as many as the scene's cells. The untrained
+            of the same stream); ``None``: as many as the scene's cases. The untrained
             network costs as much per episode as the trained one and, on a task it cannot
             solve, plays every episode to the time limit: fewer trials make it cheap.
 
     Returns:
-        One row per cell for the policy, then per scene one row per baseline (module
-        docstring); trials of a row are those of its cell (the largest of a scene's cells
+        One row per case for the policy, then per scene one row per baseline (module
+        docstring); trials of a row are those of its case (the largest of a scene's cases
         for its baselines, capped by ``baseline_trials``).
 
     Raises:
@@ -219,25 +211,25 @@ def run_suite(
     model = getattr(getattr(policy, "config", None), "model", None)
     rows: list[dict[str, Any]] = []
     scenes: dict[tuple, int] = {}
-    for cell in cells:
-        scenes[cell.scene] = max(scenes.get(cell.scene, 0), cell.trials)
+    for case in cases:
+        scenes[case.scene] = max(scenes.get(case.scene, 0), case.trials)
         if policy is None:
             continue
         common = dict(
-            task=cell.task,
-            level=cell.level,
-            split=cell.split,
-            variant=cell.variant,
-            num_trials=cell.trials,
+            task=case.task,
+            level=case.level,
+            split=case.split,
+            variant=case.variant,
+            num_trials=case.trials,
             num_envs=num_envs,
             seed=stream,
             parallel=parallel,
             progress=progress,
             max_steps=max_steps,
         )
-        videos = video_dir if cell.masked == "none" and num_videos else None
+        videos = video_dir if case.masked == "none" and num_videos else None
         result = evaluate(
-            policy, masked_modality=cell.masked, video_dir=videos, num_videos=num_videos, **common
+            policy, masked_modality=case.masked, video_dir=videos, num_videos=num_videos, **common
         )
         rows.append(_row(result, policy="trained", model=model, stream=stream))
     for (task, level, split, variant), trials in scenes.items():
@@ -272,32 +264,3 @@ def run_suite(
                 )
                 rows.append(_row(result, policy="expert", model=None, stream=stream))
     return rows
-
-
-def write_results(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], **run: Any) -> Path:
-    """Writes ``results.json``: the run's description (``run``: model, task, level, seed,
-    preset, config, train summary, ...) and its ``rows``, atomically. The benchmark
-    version is that of ``run["task"]``'s suite (the tabletop's without a known task)."""
-    version = benchmark_version_of(str(run.get("task", "")))
-    payload = {
-        "format": RESULTS_FORMAT,
-        "version": RESULTS_VERSION,
-        "benchmark_version": BENCHMARK_VERSION if version is None else version,
-        **run,
-        "rows": list(rows),
-    }
-    json.dumps(payload)  # refuse what is not JSON before touching the file
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(path, payload)
-    return Path(path)
-
-
-def read_results(path: str | os.PathLike) -> dict[str, Any]:
-    """Reads a ``results.json``; a file of another format or version is refused by name."""
-    data = json.loads(Path(path).read_text())
-    if data.get("format") != RESULTS_FORMAT or data.get("version") != RESULTS_VERSION:
-        raise ValueError(
-            f"{path}: format {data.get('format')!r} version {data.get('version')!r}, "
-            f"expected {RESULTS_FORMAT!r} version {RESULTS_VERSION}"
-        )
-    return data

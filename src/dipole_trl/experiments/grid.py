@@ -19,14 +19,15 @@ Usage::
 Each cell runs ``sys.executable -m dipole_trl.train --preset P --model M --task T
 --level L --seed S --out DIR/<model>/<task>-<level>/seed<S> --data-dir DIR/data --resume
 [extra flags]`` as a subprocess (the installed package's training job, also from a
-wheel; ``--recipe FILE`` runs a recipe script with the same flags instead); it trains,
+wheel; ``--recipe FILE`` runs a script taking the same flags, ``--resume`` included,
+instead); it trains,
 evaluates IID and OOD (and its baselines) and writes the cell's ``results.json``. ``/``
 in a task name (MetaWorld's ``metaworld/<name>``) becomes ``-`` in the cell's directory.
 
 Resuming, at cell granularity:
 
 - a cell whose ``results.json`` passes the tables' schema
-  (:func:`~dipole_trl.experiments.results.read_cell`), holds rows and names this cell and
+  (:func:`~dipole_trl.results_schema.read_run_results`), holds rows and names this cell and
   preset is **done** and skipped;
 - any other cell runs with ``--resume``: a killed one continues from its last periodic
   checkpoint ``checkpoints/step_*.pt`` (a fresh one starts from step 0); a corrupt
@@ -68,11 +69,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 from dipole_trl.atomic import remove_stale_temporaries, write_json_atomic
-from dipole_trl.config import MODEL_NAMES
 from dipole_trl.envs import LEVELS, task_class
-from dipole_trl.experiments.results import ResultsError, read_cell
+from dipole_trl.models import ENTRY_POINT_GROUP, model_names, process_wide_model_names
+from dipole_trl.results_schema import ResultsError, read_run_results
 
-__all__ = ["Cell", "GridConfig", "GridError", "cell_is_done", "main", "run_cell", "run_grid"]
+__all__ = ["GridCell", "GridConfig", "GridError", "cell_is_done", "main", "run_cell", "run_grid"]
 
 GRID_FORMAT = "dipole_trl.grid"
 GRID_VERSION = 1
@@ -89,8 +90,8 @@ class GridError(ValueError):
 
 
 @dataclass(frozen=True)
-class Cell:
-    """One recipe run of the grid."""
+class GridCell:
+    """One cell of the grid: one training run (model x task x level x seed) and its directory."""
 
     model: str
     task: str
@@ -122,9 +123,15 @@ def check_names(
 ) -> None:
     """Raises :class:`GridError` naming the first unknown model, task or level and the valid ones."""
     for model in models:
-        if model not in MODEL_NAMES:
+        if model not in model_names():
             raise GridError(
-                f"--models: unknown model {model!r}; valid models are {list(MODEL_NAMES)}"
+                f"--models: unknown model {model!r}; valid models are {list(model_names())}"
+            )
+        if model not in process_wide_model_names():
+            raise GridError(
+                f"--models: {model!r} is registered in this process only, and every cell is a "
+                f"new process; publish its ModelSpec as an entry point of the group "
+                f"{ENTRY_POINT_GROUP!r} (see dipole_trl.models)"
             )
     for task in tasks:
         try:
@@ -139,7 +146,7 @@ def check_names(
             raise GridError(f"--seeds: got {seed}, expected 0 <= seed < 2**31")
 
 
-def check_flags(cells: Sequence[Cell], config: GridConfig, root: Path, data_dir: Path) -> None:
+def check_flags(cells: Sequence[GridCell], config: GridConfig, root: Path, data_dir: Path) -> None:
     """Parses every distinct model / task / level's command as the training job will.
 
     A bad ``--preset`` or pass-through flag is refused here, naming the flag, before
@@ -169,7 +176,9 @@ def check_flags(cells: Sequence[Cell], config: GridConfig, root: Path, data_dir:
             ) from None
 
 
-def load_or_create_grid(root: Path, config: GridConfig, cells: Sequence[Cell]) -> dict[str, Any]:
+def load_or_create_grid(
+    root: Path, config: GridConfig, cells: Sequence[GridCell]
+) -> dict[str, Any]:
     """Reads ``root/grid.json`` and refuses another configuration, or writes a new one.
 
     The cells asked for are added to the stored list (a grid may grow).
@@ -205,15 +214,15 @@ def load_or_create_grid(root: Path, config: GridConfig, cells: Sequence[Cell]) -
     return stored
 
 
-def cell_is_done(cell: Cell, root: str | os.PathLike, preset: str) -> bool:
+def cell_is_done(cell: GridCell, root: str | os.PathLike, preset: str) -> bool:
     """Whether the cell's ``results.json`` passes the tables' schema
-    (:func:`~dipole_trl.experiments.results.read_cell`), holds rows and names this cell
+    (:func:`~dipole_trl.results_schema.read_run_results`), holds rows and names this cell
     and preset."""
     path = cell.directory(root) / "results.json"
     if not path.exists():
         return False
     try:
-        found = read_cell(path)
+        found = read_run_results(path)
     except ResultsError:
         return False
     ran = (found.model, found.task, found.level, found.seed, found.preset)
@@ -221,7 +230,7 @@ def cell_is_done(cell: Cell, root: str | os.PathLike, preset: str) -> bool:
 
 
 def cell_command(
-    cell: Cell,
+    cell: GridCell,
     root: Path,
     config: GridConfig,
     data_dir: Path,
@@ -258,7 +267,7 @@ def _read_status(path: Path) -> dict[str, Any]:
 
 
 def run_cell(
-    cell: Cell,
+    cell: GridCell,
     root: str | os.PathLike,
     config: GridConfig,
     data_dir: str | os.PathLike,
@@ -380,7 +389,7 @@ def _run_ray(cells, root, config, data_dir, recipe, address: str | None) -> list
         refs = {
             task.remote(c, str(root), config, str(data_dir), script, device): c for c in cells
         }
-        statuses: dict[Cell, dict[str, Any]] = {}
+        statuses: dict[GridCell, dict[str, Any]] = {}
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
@@ -445,13 +454,13 @@ def run_grid(
         recipe = Path(recipe).resolve()
         if not recipe.is_file():
             raise GridError(
-                f"--recipe: {recipe} is not a file; pass a recipe script such as "
-                "recipes/offline_dipole.py, or leave --recipe out for python -m dipole_trl.train"
+                f"--recipe: {recipe} is not a file; pass a script taking the job's flags "
+                "(--resume included), or leave --recipe out for python -m dipole_trl.train"
             )
     root = Path(out).resolve()
     data_dir = Path(data_dir).resolve() if data_dir is not None else root / "data"
     config = GridConfig(preset=preset, extra=tuple(extra))
-    cells = [Cell(m, t, lv, s) for m in models for t in tasks for lv in levels for s in seeds]
+    cells = [GridCell(m, t, lv, s) for m in models for t in tasks for lv in levels for s in seeds]
     if recipe is None:  # what would lock the directory is refused before it is stored
         check_flags(cells, config, root, data_dir)
     remove_stale_temporaries(root)
@@ -484,7 +493,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         epilog="Flags after -- are passed to every cell's recipe run.",
     )
     parser.add_argument(
-        "--models", nargs="+", required=True, help=f"make_policy names: {', '.join(MODEL_NAMES)}"
+        "--models",
+        nargs="+",
+        required=True,
+        help=f"make_policy names: the built-in ones and the entry points of {ENTRY_POINT_GROUP!r}",
     )
     parser.add_argument(
         "--tasks",

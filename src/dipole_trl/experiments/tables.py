@@ -62,24 +62,13 @@ from dipole_trl.experiments.paper import (
     PAPER_DISPERSION,
     PAPER_EMERGENCE,
 )
-from dipole_trl.experiments.results import (
-    RESULTS_FORMAT,
-    RESULTS_VERSION,
-    SPLITS,
-    Cell,
-    ResultsError,
-    Row,
-    check_consistent,
-    load_results,
-)
+from dipole_trl.experiments.results import check_consistent, load_results
 from dipole_trl.models import model_names, model_spec
+from dipole_trl.results_schema import SPLITS, ResultsError, Row, RunResults
 
 __all__ = [
-    "RESULTS_FORMAT",
-    "RESULTS_VERSION",
     "ResultsError",
     "Rate",
-    "Cell",
     "wilson_interval",
     "coefficient_of_variation",
     "load_results",
@@ -170,7 +159,7 @@ def _pool(rows: Iterable[Row]) -> Rate | None:
     return Rate(s, n) if n else None
 
 
-def _rows(cells: Iterable[Cell], policy: str, split: str | None = None) -> list[Row]:
+def _rows(cells: Iterable[RunResults], policy: str, split: str | None = None) -> list[Row]:
     return [
         r
         for c in cells
@@ -182,10 +171,10 @@ def _rows(cells: Iterable[Cell], policy: str, split: str | None = None) -> list[
     ]
 
 
-def _blind(cells: Sequence[Cell], split: str | None = None) -> Rate | None:
+def _blind(cells: Sequence[RunResults], split: str | None = None) -> Rate | None:
     # Blind replay does not depend on the model: every cell of a (task, level, seed) ran
     # the same replay, so it is counted once, from the first cell (by model name).
-    first: dict[tuple, Cell] = {}
+    first: dict[tuple, RunResults] = {}
     for c in sorted(cells, key=lambda c: (c.label, str(c.path))):
         first.setdefault((c.task, c.level, c.seed), c)
     return _pool(_rows(first.values(), "blind", split))
@@ -232,11 +221,11 @@ def _paper_line(d: dict, row: str, models: Sequence[str]) -> str:
 
 
 def _grouped_table(
-    cells: Sequence[Cell],
+    cells: Sequence[RunResults],
     title: str,
     column: str,
     groups: Sequence[str],
-    group_of: Callable[[Cell], str],
+    group_of: Callable[[RunResults], str],
     paper: dict,
 ) -> tuple[ResultTable, list[str]]:
     """One row per group (a task, a level): each model's pooled rate, its untrained row,
@@ -260,7 +249,7 @@ def _grouped_table(
     return table, models
 
 
-def cross_task(cells: Sequence[Cell]) -> ResultTable:
+def cross_task(cells: Sequence[RunResults]) -> ResultTable:
     tasks = _order((c.task for c in cells), TASK_ORDER)
     table, models = _grouped_table(
         cells,
@@ -294,7 +283,7 @@ def cross_task(cells: Sequence[Cell]) -> ResultTable:
     return table
 
 
-def cross_level(cells: Sequence[Cell]) -> ResultTable:
+def cross_level(cells: Sequence[RunResults]) -> ResultTable:
     table, models = _grouped_table(
         cells,
         "Cross-level (Table S3): each level pooled over tasks, splits and seeds",
@@ -313,7 +302,7 @@ def cross_level(cells: Sequence[Cell]) -> ResultTable:
 
 
 def dispersion(
-    task_table: ResultTable, level_table: ResultTable, cells: Sequence[Cell]
+    task_table: ResultTable, level_table: ResultTable, cells: Sequence[RunResults]
 ) -> ResultTable:
     models = _order((c.label for c in cells), model_names())
     table = ResultTable(
@@ -359,7 +348,7 @@ def _unimodal(label: str) -> bool:
     return label.startswith(("rgb_", "pc_"))
 
 
-def emergence(cells: Sequence[Cell], threshold: float) -> ResultTable:
+def emergence(cells: Sequence[RunResults], threshold: float) -> ResultTable:
     unimodal = _order((c.label for c in cells if _unimodal(c.label)), model_names())
     settings = sorted({(c.task, c.level) for c in cells})
     table = ResultTable(
@@ -402,7 +391,7 @@ def emergence(cells: Sequence[Cell], threshold: float) -> ResultTable:
     return table
 
 
-def ablation(cells: Sequence[Cell], task: str) -> ResultTable:
+def ablation(cells: Sequence[RunResults], task: str) -> ResultTable:
     of_task = [c for c in cells if c.task == task]
     levels = sorted({c.level for c in of_task})
     columns = [(lv, sp) for lv in levels for sp in SPLITS]
@@ -441,7 +430,7 @@ def ablation(cells: Sequence[Cell], task: str) -> ResultTable:
     return table
 
 
-def metaworld_dp3(cells: Sequence[Cell]) -> ResultTable:
+def metaworld_dp3(cells: Sequence[RunResults]) -> ResultTable:
     """MetaWorld tasks at L0 IID (DP3's protocol has no OOD split) beside DP3's published
     per-task success (:data:`~dipole_trl.experiments.paper.DP3_METAWORLD`)."""
     mw = [c for c in cells if c.task.startswith("metaworld/") and c.level == "L0"]
@@ -483,7 +472,7 @@ def metaworld_dp3(cells: Sequence[Cell]) -> ResultTable:
     return table
 
 
-def build_tables(cells: Sequence[Cell], *, threshold: float = 0.01) -> list[ResultTable]:
+def build_tables(cells: Sequence[RunResults], *, threshold: float = 0.01) -> list[ResultTable]:
     """All tables of the module docstring from consistent cells."""
     if not cells:
         raise ValueError("no readable results.json: nothing to tabulate")
@@ -514,7 +503,7 @@ def _markdown(table: ResultTable) -> str:
     return "\n".join(lines)
 
 
-def _versions(cells: Sequence[Cell]) -> str:
+def _versions(cells: Sequence[RunResults]) -> str:
     """``"2"`` where every task has one version, else ``"2 (close_box), 3 (pick_soup)"``."""
     by_task = {c.task: c.benchmark_version for c in cells}
     if len(set(map(str, by_task.values()))) == 1:
@@ -524,7 +513,7 @@ def _versions(cells: Sequence[Cell]) -> str:
 
 def render_markdown(
     tables: Sequence[ResultTable],
-    cells: Sequence[Cell],
+    cells: Sequence[RunResults],
     skipped: Sequence[tuple[Path, str]],
     *,
     command: str = "",

@@ -18,46 +18,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["ImageCrop", "crop_windows", "crop_at"]
+from dipole_trl.geometry import crop_at, crop_windows
 
-
-def crop_windows(
-    n: int,
-    size: tuple[int, int],
-    crop: tuple[int, int],
-    *,
-    random: bool,
-    generator: torch.Generator | None = None,
-    device: torch.device | str | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Top-left corners ``(top [n], left [n])`` of ``n`` crop windows of ``crop = (h, w)``
-    in images of ``size = (H, W)``: uniform over the valid ones (``random``) or centred.
-
-    Raises:
-        ValueError: a crop larger than the image.
-    """
-    (height, width), (h, w) = size, crop
-    if h > height or w > width:
-        raise ValueError(f"crop: got images of {height} x {width}, expected at least {h} x {w}")
-    if random:
-        top = torch.randint(0, height - h + 1, (n,), generator=generator)
-        left = torch.randint(0, width - w + 1, (n,), generator=generator)
-    else:
-        top = torch.full((n,), (height - h) // 2)
-        left = torch.full((n,), (width - w) // 2)
-    return top.to(device), left.to(device)
-
-
-def crop_at(
-    images: torch.Tensor, top: torch.Tensor, left: torch.Tensor, crop: tuple[int, int]
-) -> torch.Tensor:
-    """``images [n, C, H, W]``, windows ``[n]`` -> ``[n, C, h, w]`` (any dtype, one gather)."""
-    h, w = crop
-    n, device = images.shape[0], images.device
-    rows = (top[:, None] + torch.arange(h, device=device))[:, :, None]  # [n, h, 1]
-    cols = (left[:, None] + torch.arange(w, device=device))[:, None, :]  # [n, 1, w]
-    out = images[torch.arange(n, device=device)[:, None, None], :, rows, cols]  # [n, h, w, C]
-    return out.permute(0, 3, 1, 2).contiguous()
+__all__ = ["ImageCrop"]
 
 
 class ImageCrop(nn.Module):

@@ -51,6 +51,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dipole_trl.geometry import back_project
+
 __all__ = ["PonderV2Renderer", "RayBatch", "sample_rays"]
 
 _ALPHA_EPS = 1e-5
@@ -85,7 +87,7 @@ def sample_rays(
         rgb: uint8 ``[B, 3, H, W]`` (or float in ``[0, 1]``).
         depth: ``[B, H, W]`` metres along the optical axis (invalid: 0, NaN, inf).
         intrinsics: ``[B, 3, 3]``; extrinsics: ``[B, 4, 4]`` camera-to-world (MuJoCo / OpenGL
-            axes, as :func:`~dipole_trl.transforms.point_cloud.back_project`).
+            axes, as :func:`~dipole_trl.geometry.back_project`).
         bounds: ``[2, 3]`` the world box (low, high), metres.
         num_rays: rays per frame (drawn with replacement).
 
@@ -96,8 +98,6 @@ def sample_rays(
     Returns:
         a :class:`RayBatch`. A frame without any valid pixel gets ``valid`` all False.
     """
-    from dipole_trl.transforms.point_cloud import back_project
-
     b, h, w = depth.shape
     depth = depth.to(torch.float32)
     unit = back_project(torch.ones_like(depth), intrinsics, extrinsics)  # [B, H, W, 3] at z = 1

@@ -17,8 +17,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
+from dipole_trl.geometry import crop_at, crop_windows
 from dipole_trl.keys import RGB_KEY
-from dipole_trl.modules.crop import crop_at, crop_windows
 
 __all__ = ["ImageResize", "RandomCrop", "resize_intrinsics"]
 

@@ -5,16 +5,8 @@ is back-projected through the pinhole intrinsics ``K`` and the camera-to-world
 extrinsics, cropped to a world-frame workspace box, and downsampled to ``N`` (4,096)
 points by farthest point sampling.
 
-Camera conventions (``convention=``), with pixel ``(u, v)`` = (column, row) and depth
-``d`` in metres along the optical axis::
-
-    "opengl" (MuJoCo's cameras; the default)   x = (u - cx) d / fx   y = -(v - cy) d / fy   z = -d
-    "opencv"                                   x = (u - cx) d / fx   y =  (v - cy) d / fy   z =  d
-
-    world = extrinsics @ [x, y, z, 1]
-
-For MuJoCo, ``fx = fy = (H / 2) / tan(fovy / 2)``, ``cx = (W - 1) / 2``,
-``cy = (H - 1) / 2`` and the extrinsics are ``[[cam_xmat, cam_xpos], [0, 0, 0, 1]]``.
+Back-projection and its camera conventions (``"opengl"``, MuJoCo's; ``"opencv"``) are
+:func:`dipole_trl.geometry.back_project`'s, re-exported here.
 
 Invalid pixels (NaN, inf, ``<= min_depth``, ``> max_depth``) and points outside the
 workspace never reach the output. When a frame keeps fewer than ``N`` points, all of
@@ -35,6 +27,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from dipole_trl.geometry import CameraConvention, back_project, check_camera
 from dipole_trl.keys import (
     DEPTH_KEY,
     EXTRINSICS_KEY,
@@ -44,9 +37,15 @@ from dipole_trl.keys import (
 )
 from dipole_trl.transforms.fps import FPSBackend, _fps_torch_batched, farthest_point_sampling
 
-__all__ = ["back_project", "depth_to_point_cloud", "DepthToPointCloud", "PointCloudSample"]
+__all__ = [
+    "CameraConvention",
+    "back_project",  # dipole_trl.geometry's, where point-cloud users find it
+    "depth_to_point_cloud",
+    "DepthToPointCloud",
+    "PointCloudSample",
+    "Workspace",
+]
 
-CameraConvention = Literal["opengl", "opencv"]
 Workspace = tuple[Sequence[float] | torch.Tensor, Sequence[float] | torch.Tensor]
 
 
@@ -59,79 +58,6 @@ class PointCloudSample(NamedTuple):
     """float32 ``[*, N, 3]`` RGB of each point in 0..1 (``None`` without ``rgb``)."""
     num_valid: torch.Tensor
     """int64 ``[*]``: how many of the ``N`` points are distinct real points."""
-
-
-def _check_camera(depth: torch.Tensor, intrinsics: torch.Tensor, extrinsics: torch.Tensor) -> None:
-    if depth.ndim < 2:
-        raise ValueError(f"depth: got shape {list(depth.shape)}, expected [*, H, W]")
-    batch = depth.shape[:-2]
-    if intrinsics.shape != (*batch, 3, 3):
-        raise ValueError(
-            f"intrinsics: got shape {list(intrinsics.shape)}, expected {[*batch, 3, 3]} "
-            f"(the batch of depth {list(depth.shape)})"
-        )
-    if extrinsics.shape != (*batch, 4, 4):
-        raise ValueError(
-            f"extrinsics: got shape {list(extrinsics.shape)}, expected {[*batch, 4, 4]} "
-            f"(the batch of depth {list(depth.shape)})"
-        )
-
-
-def back_project(
-    depth: torch.Tensor,
-    intrinsics: torch.Tensor,
-    extrinsics: torch.Tensor,
-    *,
-    convention: CameraConvention = "opengl",
-) -> torch.Tensor:
-    """Every pixel of a depth frame as a world-frame point.
-
-    Args:
-        depth: ``[*, H, W]`` metres along the optical axis.
-        intrinsics: ``[*, 3, 3]`` pinhole matrix ``K`` (skew allowed).
-        extrinsics: ``[*, 4, 4]`` camera-to-world transform.
-
-    Keyword Args:
-        convention: camera axes, ``"opengl"`` (MuJoCo, looks along -z, y up) or
-            ``"opencv"`` (looks along +z, y down).
-
-    Returns:
-        ``[*, H, W, 3]`` world points (NaN / inf where the depth is).
-
-    Examples:
-        >>> import torch
-        >>> K = torch.tensor([[50.0, 0, 31.5], [0, 50.0, 31.5], [0, 0, 1]])
-        >>> E = torch.eye(4); E[2, 3] = 1.0           # camera 1 m above the origin, looking down
-        >>> p = back_project(torch.ones(64, 64), K, E)
-        >>> p.shape, round(float(p[..., 2].max()), 6)
-        (torch.Size([64, 64, 3]), 0.0)
-    """
-    _check_camera(depth, intrinsics, extrinsics)
-    h, w = depth.shape[-2:]
-    dtype = depth.dtype if depth.dtype.is_floating_point else torch.float32
-    depth = depth.to(dtype)
-    k = intrinsics.to(dtype)
-    e = extrinsics.to(dtype)
-    v, u = torch.meshgrid(
-        torch.arange(h, dtype=dtype, device=depth.device),
-        torch.arange(w, dtype=dtype, device=depth.device),
-        indexing="ij",
-    )
-    fx, fy = k[..., 0, 0, None, None], k[..., 1, 1, None, None]
-    cx, cy = k[..., 0, 2, None, None], k[..., 1, 2, None, None]
-    skew = k[..., 0, 1, None, None]
-    yn = (v - cy) / fy
-    xn = (u - cx - skew * yn) / fx
-    if convention == "opengl":
-        cam = torch.stack([xn * depth, -yn * depth, -depth], -1)
-    elif convention == "opencv":
-        cam = torch.stack([xn * depth, yn * depth, depth], -1)
-    else:
-        raise ValueError(f"convention: got {convention!r}, expected 'opengl' or 'opencv'")
-    # [*, H*W, 3] @ R^T as one batched matmul (a 3x3 matmul per pixel is ~5x slower)
-    world = torch.matmul(cam.reshape(*cam.shape[:-3], h * w, 3), e[..., :3, :3].transpose(-1, -2))
-    world = world + e[..., None, :3, 3]
-    return world.reshape(cam.shape)
 
 
 def _valid_mask(
@@ -222,7 +148,7 @@ def depth_to_point_cloud(
         >>> pc.shape, float(pc[..., 2].abs().max()) < 1e-6
         (torch.Size([2, 256, 3]), True)
     """
-    _check_camera(depth, intrinsics, extrinsics)
+    check_camera(depth, intrinsics, extrinsics)
     if num_points <= 0:
         raise ValueError(f"num_points: got {num_points}, expected a positive integer")
     if on_empty not in ("raise", "zeros"):

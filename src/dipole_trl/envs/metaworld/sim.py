@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from dipole_trl.envs.camera import RgbdCamera, look_at_quat
-from dipole_trl.envs.core import check_finite_action
+from dipole_trl.envs.core import SimulatorBase, check_finite_action
 from dipole_trl.envs.metaworld.compat import require_metaworld
 from dipole_trl.envs.metaworld.levels import (
     CAMERA_EYE,
@@ -40,7 +40,7 @@ from dipole_trl.envs.metaworld.levels import (
     TEXTURE_POOL,
     placement_pool,
 )
-from dipole_trl.envs.randomization import APPEARANCE_POOLS, check_level, check_split, jitter_colour
+from dipole_trl.envs.randomization import APPEARANCE_POOLS, jitter_colour
 
 __all__ = ["MetaWorldSim", "metaworld_task_names", "metaworld_task_class"]
 
@@ -55,8 +55,11 @@ _INSTABILITY_WARNINGS = (
 )
 
 
-class MetaWorldSim:
+class MetaWorldSim(SimulatorBase):
     """A MetaWorld v3 task (``TASK = "metaworld/<name>"``) as a simulator core.
+
+    The constructor is :class:`~dipole_trl.envs.core.SimulatorBase`'s; this class wraps
+    MetaWorld's environment (:meth:`_build`) and accepts no variant.
 
     Args:
         level: ``"L0"``, ``"L1"`` or ``"L2"`` (see :mod:`dipole_trl.envs.metaworld.levels`).
@@ -84,6 +87,7 @@ class MetaWorldSim:
     TASK: str = ""
     ENV_NAME: str = ""
     MAX_STEPS: int = 200
+    IMAGE_SIZE: int = 128  # DP3's MetaWorld frames
     CONTROL_DT: float = 0.0125
     CAMERA: str = "corner2"
     # The air above MetaWorld's table top (z = 0), inside its retaining walls.
@@ -99,40 +103,27 @@ class MetaWorldSim:
     )
     proprio_dim = 9
 
-    def __init__(
-        self,
-        level: str = "L0",
-        split: str = "iid",
-        *,
-        image_size: int = 128,
-        variant: str | None = None,
-        render: bool = True,
-        expert: bool = False,
-    ) -> None:
-        self.level, self.split = check_level(level), check_split(split)
+    def _check_variant(self, variant: str | None) -> None:
         if variant is not None:
             raise ValueError(
                 f"variant: got {variant!r} for {self.TASK}; MetaWorld tasks have no "
                 "zero-shot variants, expected None"
             )
+
+    def _build(self) -> None:
         metaworld = require_metaworld()
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE as envs
 
-        self.task, self.variant, self.image_size = self.TASK, None, int(image_size)
-        self.render, self.expert = render, expert
         self.action_low = np.full(4, -1.0, np.float32)
         self.action_high = np.full(4, 1.0, np.float32)
-        self.max_steps, self.workspace = self.MAX_STEPS, self.WORKSPACE
         # seed=0: MetaWorld's constructor then restores numpy's global RNG after its reset
         self.env = envs[f"{self.ENV_NAME}-goal-observable"](seed=0)
         self.env._freeze_rand_vec = False
         self.env._get_state_rand_vec = self._draw_placement  # our seeded, split draw
         space = self.env._random_reset_space
         self.placement = placement_pool(self.ENV_NAME, space.low, space.high)
-        self.policy = metaworld.policies.ENV_POLICY_MAP[self.ENV_NAME]() if expert else None
+        self.policy = metaworld.policies.ENV_POLICY_MAP[self.ENV_NAME]() if self.expert else None
         self.model, self.data = self.env.model, self.env.data
-        #: MuJoCo found the simulation unstable during this episode (and reset it).
-        self.unstable = False
         m = self.model
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, self.CAMERA)
         # 180 degrees about the camera's own z (optical) axis: (w, x, y, z) = (0, 0, 0, 1)
@@ -145,7 +136,7 @@ class MetaWorldSim:
         }
         self._object_materials, self._object_geoms = self._objects()
         self.camera = None
-        if render:
+        if self.render:
             m.vis.quality.offsamples = 0  # one pass gives RGB and exact depth (no MSAA)
             m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), self.image_size)
             m.vis.global_.offheight = max(int(m.vis.global_.offheight), self.image_size)

@@ -2,13 +2,13 @@
 
 Usage::
 
-    python bench/bench_chunks.py runs/quick/checkpoint.pt data/close_box-L0-64px-512pts-seed42-v1
-    python bench/bench_chunks.py CKPT DATA --samplers ddpm:100 ddim:10 --raw
-    python bench/bench_chunks.py CKPT DATA --samplers ddpm:100 --starts 0 1 2 4 8 16
+    python -m dipole_trl.diagnostics.chunks runs/quick/checkpoint.pt data/close_box-L0-64px-512pts-seed42-v1
+    python -m dipole_trl.diagnostics.chunks CKPT DATA --samplers ddpm:100 ddim:10 --raw
+    python -m dipole_trl.diagnostics.chunks CKPT DATA --samplers ddpm:100 --starts 0 1 2 4 8 16
 
 For windows of the first ``--episodes`` demonstrations (every other one, windows starting
-at steps ``--starts``, default 1, 9, 17, 25; a row per start step besides), the policy sees the demonstration's own observations and predicts a chunk; the
-figure is the mean distance (metres) between the executed chunk's end-effector positions
+at steps ``--starts``, default 1, 9, 17, 25; a row per start step besides), the policy
+sees the demonstration's own observations and predicts a chunk; the figure is the mean distance (metres) between the executed chunk's end-effector positions
 and the demonstrated ones. It separates "the network has not learned" from "the sampler
 loses what it learned" (the DDIM vs DDPM figures of docs/policy.md and docs/results.md).
 The diffusion noise is seeded per window, so the figures repeat.
@@ -18,20 +18,19 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
-from pathlib import Path
+from collections.abc import Sequence
 
 import torch
 
 from dipole_trl import keys
 from dipole_trl.data import DemonstrationBuffer
-
-sys.path.insert(0, str(Path(__file__).parent))  # bench/_checkpoint_data.py, also by path
-from _checkpoint_data import (  # noqa: E402
+from dipole_trl.diagnostics.inputs import (
     add_checkpoint_args,
     load_checkpoint_and_data,
     observation_window,
 )
+
+__all__ = ["chunk_errors", "main"]
 
 
 def chunk_errors(
@@ -52,8 +51,10 @@ def chunk_errors(
     return errors
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m dipole_trl.diagnostics.chunks", description=__doc__.splitlines()[0]
+    )
     add_checkpoint_args(parser)
     parser.add_argument(
         "--samplers", nargs="+", default=["ddpm:100", "ddpm:25", "ddim:10", "ddim:100"]
@@ -62,7 +63,7 @@ def main() -> None:
     parser.add_argument(
         "--starts", type=int, nargs="+", default=[1, 9, 17, 25], help="window start steps"
     )
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     policy, buffer = load_checkpoint_and_data(args)
     print("| sampler | steps | window start | windows | mean miss (cm) | median (cm) |")
     print("|---|---:|---|---:|---:|---:|")

@@ -1,5 +1,6 @@
-"""A trained checkpoint and the demonstrations it was trained on, for the diagnostic scripts
-(``bench_chunks.py``, ``cue_swap.py``): their shared flags, loading and observation window."""
+"""A trained checkpoint and the demonstrations it was trained on, as the diagnostics read them
+(:mod:`~dipole_trl.diagnostics.chunks`, :mod:`~dipole_trl.diagnostics.cue_swap`): their
+shared flags, loading and observation window."""
 
 from __future__ import annotations
 
@@ -10,6 +11,13 @@ from tensordict import TensorDict
 
 from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer
+
+__all__ = [
+    "add_checkpoint_args",
+    "load_checkpoint_and_data",
+    "observation_keys",
+    "observation_window",
+]
 
 
 def add_checkpoint_args(parser: argparse.ArgumentParser) -> None:

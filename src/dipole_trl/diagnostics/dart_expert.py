@@ -2,8 +2,9 @@
 
 Usage::
 
-    python bench/dart_expert.py                                   # the figures of docs/benchmark.md
-    python bench/dart_expert.py --tasks pick_soup --noise 0.01 --steps 16 --layouts 12
+    # the figures of docs/benchmark.md
+    python -m dipole_trl.diagnostics.dart_expert
+    python -m dipole_trl.diagnostics.dart_expert --tasks pick_soup --noise 0.01 --steps 16 --layouts 12
 
 Render off, one thread. First, over ``--approach-layouts`` layouts of each task, the step at
 which the expert finishes its first waypoint (above the object, on the pick tasks) and
@@ -16,6 +17,7 @@ the expert continuing from the executed command, as in the generator's DART data
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -26,6 +28,8 @@ from dipole_trl.envs.core import episode_seed_of
 from dipole_trl.envs.make import task_class
 from dipole_trl.envs.observation import EPISODE_KEY, EXPERT_ACTION_KEY
 from dipole_trl.keys import ACTION_KEY, STEP_COUNT_KEY
+
+__all__ = ["approach_steps", "main", "successes"]
 
 
 def approach_steps(task: str, level: str, layouts: int, seed: int) -> np.ndarray:
@@ -68,8 +72,10 @@ def successes(task: str, level: str, noise: float, steps: int, layouts: int, see
     return ok, (float(np.mean(lengths)) if lengths else float("nan"))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m dipole_trl.diagnostics.dart_expert", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--tasks", nargs="+", default=["pick_soup", "close_box"])
     parser.add_argument("--level", default="L1")
     parser.add_argument("--noise", nargs="+", type=float, default=[0.01, 0.02])
@@ -77,7 +83,7 @@ def main() -> None:
     parser.add_argument("--layouts", type=int, default=12)
     parser.add_argument("--approach-layouts", type=int, default=20)
     parser.add_argument("--seed", type=int, default=42)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     for task in args.tasks:
         done = approach_steps(task, args.level, args.approach_layouts, args.seed)

@@ -2,8 +2,8 @@
 
 Usage::
 
-    python bench/cue_swap.py runs/pick/checkpoint.pt data/pick_soup-L0-96px-512pts-seed42-v3
-    python bench/cue_swap.py CKPT DATA --steps 0 4 --pairs 8 --split-height 0.88
+    python -m dipole_trl.diagnostics.cue_swap runs/pick/checkpoint.pt data/pick_soup-L0-96px-512pts-seed42-v3
+    python -m dipole_trl.diagnostics.cue_swap CKPT DATA --steps 0 4 --pairs 8 --split-height 0.88
 
 For pairs of demonstrations ``(a, b)`` (episodes 0 and 1, 2 and 3, ...) at step ``t``, the
 policy sees ``a``'s observation with one cue taken from ``b``:
@@ -29,22 +29,21 @@ repeat. ``docs/results.md`` ("The pick task") reads these figures.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
+from collections.abc import Sequence
 
 import torch
 
 from dipole_trl import keys
 from dipole_trl.data import DemonstrationBuffer
-from dipole_trl.envs.tabletop import TabletopSim
-
-sys.path.insert(0, str(Path(__file__).parent))  # bench/_checkpoint_data.py, also by path
-from _checkpoint_data import (  # noqa: E402
+from dipole_trl.diagnostics.inputs import (
     add_checkpoint_args,
     load_checkpoint_and_data,
     observation_keys,
     observation_window,
 )
+from dipole_trl.envs.tabletop import TabletopSim
+
+__all__ = ["TABLETOP_PROPRIO", "main", "merge_clouds", "swap_rows"]
 
 
 def merge_clouds(low: torch.Tensor, high: torch.Tensor, height: float) -> torch.Tensor:
@@ -97,13 +96,15 @@ def swap_rows(policy, buffer: DemonstrationBuffer, *, step: int, pairs: int, hei
     return rows
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m dipole_trl.diagnostics.cue_swap", description=__doc__.splitlines()[0]
+    )
     add_checkpoint_args(parser)
     parser.add_argument("--steps", type=int, nargs="+", default=[0, 4])
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--split-height", type=float, default=0.88, help="metres, world z")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     policy, buffer = load_checkpoint_and_data(args)
     print("| step | cue taken from demonstration b | pairs | to a's path (cm) | to b's path (cm) |")
     print("|---:|---|---:|---:|---:|")

@@ -2,8 +2,9 @@
 
 Usage::
 
-    python bench/metaworld_experts.py                       # every task, L0, 10 episodes
-    python bench/metaworld_experts.py --tasks box-close,drawer-open --levels L0,L1,L2 --episodes 20
+    # every task, L0, 10 episodes
+    python -m dipole_trl.diagnostics.metaworld_experts
+    python -m dipole_trl.diagnostics.metaworld_experts --tasks box-close,drawer-open --levels L0,L1,L2 --episodes 20
 
 Plays episodes ``0 .. n-1`` of the stream seeded with ``--seed`` (default 10,000, the
 evaluation seed) without rendering (the expert reads the state), ``MAX_STEPS`` = 200 steps
@@ -17,15 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
+from collections.abc import Sequence
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import numpy as np
 
-import numpy as np  # noqa: E402
+from dipole_trl.envs import make_base_env
+from dipole_trl.envs.metaworld import metaworld_task_names
 
-from dipole_trl.envs import make_base_env  # noqa: E402
-from dipole_trl.envs.metaworld import metaworld_task_names  # noqa: E402
+__all__ = ["main", "mean_demonstration", "play"]
 
 
 def play(task: str, level: str, split: str, episodes: int, seed: int, actions=None):
@@ -55,13 +56,16 @@ def mean_demonstration(demos: list[np.ndarray]) -> np.ndarray:
     ).mean(0)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m dipole_trl.diagnostics.metaworld_experts",
+        description=__doc__.splitlines()[0],
+    )
     parser.add_argument("--tasks", default=None, help="comma-separated names (default: all 50)")
     parser.add_argument("--levels", default="L0")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=10_000)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     names = metaworld_task_names()
     tasks = names if args.tasks is None else [f"metaworld/{t}" for t in args.tasks.split(",")]
     rows = []

@@ -2,9 +2,9 @@
 
 Usage::
 
-    python bench/trace_rollouts.py runs/quick/checkpoint.pt data/close_box-L0-64px-256pts-seed42-v1
-    python bench/trace_rollouts.py CKPT DATA --episodes 10 --raw --trace 0
-    python bench/trace_rollouts.py CKPT DATA --episodes 4 --trace 3 --plot paths.png
+    python -m dipole_trl.diagnostics.trace_rollouts runs/quick/checkpoint.pt data/close_box-L0-64px-256pts-seed42-v1
+    python -m dipole_trl.diagnostics.trace_rollouts CKPT DATA --episodes 10 --raw --trace 0
+    python -m dipole_trl.diagnostics.trace_rollouts CKPT DATA --episodes 4 --trace 3 --plot paths.png
 
 Each episode ``k`` of the dataset is replayed in the environment with the same layout
 (the generator's ``seed`` and the episode's ``attempt``): the observations at reset are
@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import argparse
 import collections
-import os
 import statistics
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict
@@ -34,8 +34,38 @@ from dipole_trl.checkpoint import load_policy
 from dipole_trl.data import DemonstrationBuffer, read_metadata
 from dipole_trl.envs import make_env
 
+__all__ = ["main", "plot_paths", "rollout"]
 
-def rollout(policy, env, demo, *, max_steps: int, trace: bool, demo_steps: int = 0) -> dict:
+
+def replay_env(data, episode: int):
+    """The environment of demonstration ``episode`` of dataset ``data``: its task, level,
+    split, generator seed and the episode's attempt, so that reset is the demonstration's
+    layout."""
+    meta = read_metadata(data)
+    info = meta["info"]
+    return make_env(
+        info["task"],
+        info["level"],
+        info["split"],
+        seed=info["seed"],
+        episode_offset=meta["episodes"][episode]["info"]["attempt"],
+        image_size=info["image_size"],
+        num_points=info["num_points"],
+        variant=info["variant"],
+    )
+
+
+def rollout(
+    policy, env, demo, *, max_steps: int, trace: bool = False, demo_steps: int = 0
+) -> dict:
+    """One closed-loop episode of ``policy`` in ``env`` beside demonstration ``demo``.
+
+    The first ``demo_steps`` actions are the demonstration's, then the policy executes
+    ``n_action_steps`` of each chunk. Returns ``success_step`` (``None``: no success),
+    ``gap_cm`` (mean distance of the hand to the demonstration's hand at the same step),
+    ``pinned`` (share of executed positions at the edge of the action range), and the
+    ``path`` / ``demo_path`` of hand positions ``[t, 3]``.
+    """
     to, ta = policy.n_obs_steps, policy.n_action_steps
     obs_keys = [k for k in policy.in_keys if isinstance(k, tuple) and k[0] == "observation"]
     lo = policy.action_normalizer.unnormalize(-torch.ones(policy.action_dim))[:3]
@@ -106,8 +136,10 @@ def plot_paths(traced: dict[int, dict], out: str) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m dipole_trl.diagnostics.trace_rollouts", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("checkpoint")
     parser.add_argument("data", help="the demonstration dataset the checkpoint was trained on")
     parser.add_argument("--episodes", type=int, default=20)
@@ -121,8 +153,7 @@ def main() -> None:
         default=0,
         help="execute the demonstration's first K actions, then the policy's (0: policy only)",
     )
-    args = parser.parse_args()
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     policy = load_policy(args.checkpoint, ema=not args.raw)
@@ -134,16 +165,7 @@ def main() -> None:
     print("|---:|---:|---:|---:|---:|")
     results, traced = [], {}
     for e in range(min(args.episodes, len(buffer.episodes))):
-        env = make_env(
-            info["task"],
-            info["level"],
-            info["split"],
-            seed=info["seed"],
-            episode_offset=meta["episodes"][e]["info"]["attempt"],
-            image_size=info["image_size"],
-            num_points=info["num_points"],
-            variant=info["variant"],
-        )
+        env = replay_env(args.data, e)
         demo = buffer.episode(e)
         r = rollout(
             policy,
