@@ -9,7 +9,13 @@ import sys
 import pytest
 from torchrl.record.loggers import CSVLogger
 
-from dipole_trl.experiments.grad_norms import collect, read_grad_norms, summarize, to_markdown
+from dipole_trl.experiments.grad_norms import (
+    collect,
+    merge,
+    read_grad_norms,
+    summarize,
+    to_markdown,
+)
 
 
 def _cell(root, model, norms, *, resumed_from=None):
@@ -111,3 +117,21 @@ def test_command_and_bad_rows(tmp_path):
         timeout=120,
     )
     assert proc.returncode == 2 and "no cell" in proc.stderr
+
+
+def test_merge_keeps_cells_whose_logs_are_gone_and_replaces_remeasured_ones(tmp_path):
+    first = tmp_path / "first"
+    _cell(first, "dipole", {"rgb_encoder": lambda s: 0.3})
+    _cell(first, "pc_dp3", {"point_encoder": lambda s: 0.5})
+    earlier = tmp_path / "norms.json"
+    earlier.write_text(json.dumps(collect(first)))
+    second = tmp_path / "second"  # the next session: pc_dp3's logs are gone, dipole re-ran
+    _cell(second, "dipole", {"rgb_encoder": lambda s: 0.7})
+    _cell(second, "rgb_resnet18", {"rgb_encoder": lambda s: 0.1})
+    cells = merge(earlier, collect(second))
+    assert [c["model"] for c in cells] == ["dipole", "pc_dp3", "rgb_resnet18"]
+    assert cells[0]["parts"]["rgb_encoder"]["tail_mean"] == pytest.approx(0.7)
+    assert cells[1]["parts"]["point_encoder"]["tail_mean"] == pytest.approx(0.5)
+    earlier.write_text('{"cell": "dipole"}')
+    with pytest.raises(ValueError, match="norms.json: expected a list of cells"):
+        merge(earlier, cells)

@@ -3,7 +3,7 @@
 Usage::
 
     python -m dipole_trl.experiments.grad_norms DIR --out FILE.md [--json FILE.json] [--tail 0.25] \\
-        [--finished-only]
+        [--finished-only] [--merge FILE.json]
 
 The recipe logs ``||dL/d theta||`` of each part of the policy (``rgb_encoder``,
 ``point_encoder``, ``proprio_encoder``, ``fusion``, ``unet``; ``encoder_grad_norms``) every
@@ -14,6 +14,11 @@ the mean norm of each part over the last ``tail`` fraction of the logged steps (
 the last quarter, where the paper's modality-collapse argument is about a trained
 fusion), the first logged value, and the ratio ``point_encoder / rgb_encoder`` of the
 tail means. A resumed run logs some steps twice; the last value of a step counts.
+
+A grid's logs live beside its checkpoints, which are not committed; ``--merge FILE.json``
+keeps the cells of an earlier ``--json`` output that ``DIR`` no longer holds (a cell found
+in ``DIR`` replaces its old entry), so a grid run over several machines or sessions keeps
+one table.
 
 It is how DIPOLE and ``dipole_no_dropout`` are compared on Eq. 1 (``docs/results.md``):
 modality dropout exists so that neither encoder's gradient is starved.
@@ -30,7 +35,7 @@ from pathlib import Path
 
 from dipole_trl.atomic import write_json_atomic, write_text_atomic
 
-__all__ = ["PARTS", "read_grad_norms", "summarize", "collect", "to_markdown", "main"]
+__all__ = ["PARTS", "read_grad_norms", "summarize", "collect", "merge", "to_markdown", "main"]
 
 PARTS = ("rgb_encoder", "point_encoder", "proprio_encoder", "fusion", "unet")
 _SCALARS = Path("logs") / "train" / "scalars" / "grad_norm"
@@ -115,6 +120,25 @@ def collect(root: str | Path, tail: float = 0.25, *, finished_only: bool = False
     return cells
 
 
+def merge(earlier: str | Path, cells: list[dict]) -> list[dict]:
+    """The cells of an earlier ``--json`` file, each replaced by the cell of the same name in
+    ``cells``, then the new cells; sorted by cell name.
+
+    Raises:
+        ValueError: the file is not a JSON list of cells (the message names the file).
+    """
+    path = Path(earlier)
+    try:
+        stored = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(stored, list) or not all(isinstance(c, dict) and "cell" in c for c in stored):
+        raise ValueError(f"{path}: expected a list of cells as --json writes, each with 'cell'")
+    by_name = {c["cell"]: c for c in stored}
+    by_name.update({c["cell"]: c for c in cells})
+    return [by_name[name] for name in sorted(by_name)]
+
+
 def _fmt(x: float | None) -> str:
     if x is None:
         return "—"
@@ -157,8 +181,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--finished-only", action="store_true", help="skip cells without a results.json"
     )
+    parser.add_argument(
+        "--merge",
+        default=None,
+        help="an earlier --json file whose cells are kept where DIR no longer holds them",
+    )
     args = parser.parse_args(argv)
     cells = collect(args.root, args.tail, finished_only=args.finished_only)
+    if args.merge:
+        cells = merge(args.merge, cells)
     if not cells:
         sys.stderr.write(f"{args.root}: no cell with logs/train/scalars/grad_norm/*.csv\n")
         raise SystemExit(2)
