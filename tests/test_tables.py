@@ -56,14 +56,16 @@ def _write(
     version=1,
     preset="quick",
     extra_rows=(),
+    layout=None,
 ):
+    # a run trained on a layout variant evaluates on it: its own rows carry that variant
     rows = [
-        _row("iid", "trained", trained[0]),
-        _row("ood", "trained", trained[1]),
-        _row("iid", "untrained", untrained[0]),
-        _row("ood", "untrained", untrained[1]),
-        _row("iid", "blind", blind[0]),
-        _row("ood", "blind", blind[1]),
+        _row("iid", "trained", trained[0], variant=layout),
+        _row("ood", "trained", trained[1], variant=layout),
+        _row("iid", "untrained", untrained[0], variant=layout),
+        _row("ood", "untrained", untrained[1], variant=layout),
+        _row("iid", "blind", blind[0], variant=layout),
+        _row("ood", "blind", blind[1], variant=layout),
         *extra_rows,
     ]
     data = {
@@ -78,7 +80,10 @@ def _write(
         "pretrained": pretrained,
         "rows": rows,
     }
-    path = root / f"{model}-{pretrained is not None}" / task / level / str(seed) / "results.json"
+    if layout is not None:
+        data["config"] = {"task": task, "variant": layout}
+    where = task if layout is None else f"{task}-{layout}"
+    path = root / f"{model}-{pretrained is not None}" / where / level / str(seed) / "results.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data))
     return path
@@ -223,6 +228,36 @@ def test_pretrained_cells_are_their_own_column(grid):
     tables, _, _ = _tables(grid)
     cols = tables["Cross-task"].columns
     assert "rgbd_multimae" in cols and "rgbd_multimae (pretrained: encoder.pt)" in cols
+
+
+def test_a_run_on_a_layout_variant_is_a_task_of_its_own(grid):
+    # pick_tomato trained and evaluated on the shuffled layout: the same model, task,
+    # level and seed as a cell of the task's own layout, not a duplicate of it
+    _write(grid, "dipole", "pick_tomato", "L1", (30, 10), blind=(2, 0), layout="shuffled")
+    _write(grid, "pc_dp3", "pick_tomato", "L1", (1, 0), blind=(2, 0), layout="shuffled")
+    tables, cells, _ = _tables(grid)
+    assert {c.task_name for c in cells} == {"close_box", "pick_tomato", "pick_tomato (shuffled)"}
+    t = tables["Cross-task"]
+    assert [r[0] for r in t.rows if r[0] != "↳ untrained"][:3] == [
+        "close_box", "pick_tomato", "pick_tomato (shuffled)"
+    ]
+    assert t.values[("pick_tomato (shuffled)", "dipole")] == Rate(40, 100)
+    assert t.values[("pick_tomato", "dipole")] == Rate(20, 100)  # unchanged by the new run
+    # its blind replay is its own (2 + 0), not the task layout's (0 + 0)
+    assert t.values[("pick_tomato (shuffled)", "blind")] == Rate(2, 100)
+    row = next(r for r in t.rows if r[0] == "pick_tomato (shuffled)")
+    assert row[-1] == "—"  # no paper number for a layout the paper does not have
+    # a row of another variant inside a shuffled run is still left out
+    _write(
+        grid, "rgb_resnet18", "pick_tomato", "L1", (0, 0), blind=(2, 0), layout="shuffled",
+        extra_rows=[_row("iid", "trained", 50, variant="scatter")],
+    )
+    tables, _, _ = _tables(grid)
+    assert tables["Cross-task"].values[("pick_tomato (shuffled)", "rgb_resnet18")] == Rate(0, 100)
+    # every unimodal model at or below 0.01 there: an emergence setting of its own
+    assert ("pick_tomato (shuffled)", "L1") in {
+        k[0] for k in tables["Emergence"].values
+    }
 
 
 def test_mixed_versions_and_presets_are_refused(grid):

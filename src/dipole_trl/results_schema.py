@@ -109,6 +109,15 @@ class RunResults:
     rows: tuple[Row, ...] = field(repr=False)
     #: ``{field: value}`` of :data:`SETTING_FIELDS` from the file's ``config`` (empty without one)
     setting: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    #: the layout variant the run trained on (``config.variant``, e.g. ``"shuffled"``); its
+    #: rows of that variant are its own rows. ``None``: the task's own layout.
+    layout: str | None = None
+
+    @property
+    def task_name(self) -> str:
+        """The task as the tables name it: ``pick_soup``, or ``pick_soup (shuffled)`` for a
+        run trained and evaluated on a layout variant (another benchmark setting)."""
+        return self.task if self.layout is None else f"{self.task} ({self.layout})"
 
     @property
     def label(self) -> str:
@@ -225,8 +234,13 @@ def read_run_results(path: str | os.PathLike) -> RunResults:
                 f"{at}: success_rate is {rate}, but successes / trials = {s}/{n} = {s / n:.6f}"
             )
         rows.append(Row(split, variant, None if masked == "none" else masked, policy, s, n))
+    config = data.get("config")
+    layout = _require(
+        {"variant": None, **config} if isinstance(config, dict) else {"variant": None},
+        "variant", str, f"{where}: config", allow_none=True,
+    )
     return RunResults(
-        path=path, rows=tuple(rows), setting=_setting(data.get("config"), where), **head
+        path=path, rows=tuple(rows), setting=_setting(config, where), layout=layout, **head
     )
 
 

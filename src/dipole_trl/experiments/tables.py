@@ -29,8 +29,10 @@ and writes, in Markdown (``docs/experiments.md`` describes each table):
 
 Every rate is ``successes / trials`` pooled over the rows it covers, printed with its
 trials and a 95 % Wilson score interval; blind replay and the untrained network sit
-beside each setting; a cell no result covers is printed ``missing``, never 0. Only
-rows with ``variant`` and ``masked`` null enter these tables. The paper's numbers
+beside each setting; a cell no result covers is printed ``missing``, never 0. Only a
+run's own rows enter these tables: ``masked`` null and ``variant`` null, or the layout
+variant the run trained on (``config.variant``), which makes it a task of its own,
+``pick_soup (shuffled)``. The paper's numbers
 (:mod:`dipole_trl.experiments.paper`, another simulator) are a separate, labelled column;
 the paper's average only beside its own tasks.
 
@@ -165,7 +167,7 @@ def _rows(cells: Iterable[RunResults], policy: str, split: str | None = None) ->
         for c in cells
         for r in c.rows
         if r.policy == policy
-        and r.variant is None
+        and r.variant == c.layout  # the run's own layout (None: the task's)
         and r.masked is None
         and (split is None or r.split == split)
     ]
@@ -176,7 +178,7 @@ def _blind(cells: Sequence[RunResults], split: str | None = None) -> Rate | None
     # the same replay, so it is counted once, from the first cell (by model name).
     first: dict[tuple, RunResults] = {}
     for c in sorted(cells, key=lambda c: (c.label, str(c.path))):
-        first.setdefault((c.task, c.level, c.seed), c)
+        first.setdefault((c.task_name, c.level, c.seed), c)
     return _pool(_rows(first.values(), "blind", split))
 
 
@@ -187,7 +189,7 @@ def display_name(model: str) -> str:
 
 def _order(names: Iterable[str], order: Sequence[str]) -> list[str]:
     def key(name: str):
-        base = name.split(" (pretrained")[0]
+        base = name.split(" (")[0]  # "x (pretrained: ...)", "pick_soup (shuffled)"
         return (order.index(base) if base in order else len(order), name)
 
     return sorted(set(names), key=key)
@@ -250,18 +252,18 @@ def _grouped_table(
 
 
 def cross_task(cells: Sequence[RunResults]) -> ResultTable:
-    tasks = _order((c.task for c in cells), TASK_ORDER)
+    tasks = _order((c.task_name for c in cells), TASK_ORDER)
     table, models = _grouped_table(
         cells,
         "Cross-task (Table 1): each task pooled over levels, splits and seeds",
         "task",
         tasks,
-        lambda c: c.task,
+        lambda c: c.task_name,
         PAPER_CROSS_TASK,
     )
     for task in tasks:
         levels_of = {
-            m: sorted({c.level for c in cells if c.task == task and c.label == m}) for m in models
+            m: sorted({c.level for c in cells if c.task_name == task and c.label == m}) for m in models
         }
         ran = {m: lv for m, lv in levels_of.items() if lv}
         if len({tuple(lv) for lv in ran.values()}) > 1:
@@ -292,7 +294,7 @@ def cross_level(cells: Sequence[RunResults]) -> ResultTable:
         lambda c: c.level,
         PAPER_CROSS_LEVEL,
     )
-    tasks_of = {m: sorted({c.task for c in cells if c.label == m}) for m in models}
+    tasks_of = {m: sorted({c.task_name for c in cells if c.label == m}) for m in models}
     if len({tuple(t) for t in tasks_of.values()}) > 1:
         table.notes.append(
             "the models ran different task sets, so their level rates pool different tasks: "
@@ -350,7 +352,7 @@ def _unimodal(label: str) -> bool:
 
 def emergence(cells: Sequence[RunResults], threshold: float) -> ResultTable:
     unimodal = _order((c.label for c in cells if _unimodal(c.label)), model_names())
-    settings = sorted({(c.task, c.level) for c in cells})
+    settings = sorted({(c.task_name, c.level) for c in cells})
     table = ResultTable(
         f"Emergence (Table S5): settings where every single-modality model that ran is at or below {threshold:.2f}",
         ["setting", *unimodal, "dipole", "blind", "paper (RoboVerse, orientation only)"],
@@ -358,7 +360,7 @@ def emergence(cells: Sequence[RunResults], threshold: float) -> ResultTable:
     )
     considered = 0
     for task, level in settings:
-        here = [c for c in cells if (c.task, c.level) == (task, level)]
+        here = [c for c in cells if (c.task_name, c.level) == (task, level)]
         rates = {m: _pool(_rows([c for c in here if c.label == m], "trained")) for m in unimodal}
         present = [r for r in rates.values() if r is not None]
         if not present:
@@ -392,7 +394,7 @@ def emergence(cells: Sequence[RunResults], threshold: float) -> ResultTable:
 
 
 def ablation(cells: Sequence[RunResults], task: str) -> ResultTable:
-    of_task = [c for c in cells if c.task == task]
+    of_task = [c for c in cells if c.task_name == task]
     levels = sorted({c.level for c in of_task})
     columns = [(lv, sp) for lv in levels for sp in SPLITS]
     extra = [
@@ -433,7 +435,7 @@ def ablation(cells: Sequence[RunResults], task: str) -> ResultTable:
 def metaworld_dp3(cells: Sequence[RunResults]) -> ResultTable:
     """MetaWorld tasks at L0 IID (DP3's protocol has no OOD split) beside DP3's published
     per-task success (:data:`~dipole_trl.experiments.paper.DP3_METAWORLD`)."""
-    mw = [c for c in cells if c.task.startswith("metaworld/") and c.level == "L0"]
+    mw = [c for c in cells if c.task_name.startswith("metaworld/") and c.level == "L0"]
     models = _order((c.label for c in mw), model_names())
     table = ResultTable(
         "MetaWorld at L0, IID, beside DP3's published per-task success",
@@ -447,8 +449,8 @@ def metaworld_dp3(cells: Sequence[RunResults]) -> ResultTable:
         ],
         [],
     )
-    for task in sorted({c.task for c in mw}):
-        of_task = [c for c in mw if c.task == task]
+    for task in sorted({c.task_name for c in mw}):
+        of_task = [c for c in mw if c.task_name == task]
         ref = DP3_METAWORLD.get(task)
         row, untrained = [task, ref[0] if ref else "—"], ["↳ untrained", ""]
         for m in models:
@@ -480,10 +482,10 @@ def build_tables(cells: Sequence[RunResults], *, threshold: float = 0.01) -> lis
     tasks = cross_task(cells)
     levels = cross_level(cells)
     out = [tasks, levels, dispersion(tasks, levels, cells), emergence(cells, threshold)]
-    if any(c.task.startswith("metaworld/") for c in cells):
+    if any(c.task_name.startswith("metaworld/") for c in cells):
         out.append(metaworld_dp3(cells))
-    for task in _order((c.task for c in cells), TASK_ORDER):
-        if any(c.label in ABLATION_ROWS[1:5] for c in cells if c.task == task):
+    for task in _order((c.task_name for c in cells), TASK_ORDER):
+        if any(c.label in ABLATION_ROWS[1:5] for c in cells if c.task_name == task):
             out.append(ablation(cells, task))
     return out
 
@@ -505,7 +507,7 @@ def _markdown(table: ResultTable) -> str:
 
 def _versions(cells: Sequence[RunResults]) -> str:
     """``"2"`` where every task has one version, else ``"2 (close_box), 3 (pick_soup)"``."""
-    by_task = {c.task: c.benchmark_version for c in cells}
+    by_task = {c.task_name: c.benchmark_version for c in cells}
     if len(set(map(str, by_task.values()))) == 1:
         return str(next(iter(by_task.values())))
     return ", ".join(f"{v} ({t})" for t, v in sorted(by_task.items()))
