@@ -68,7 +68,8 @@ def load_results(root: str | os.PathLike) -> tuple[list[RunResults], list[tuple[
         key = (cell.label, cell.task_name, cell.level, cell.seed)
         if key in seen:
             raise ValueError(
-                f"two results for the cell model={cell.label!r} task={cell.task_name!r} level={cell.level!r} "
+                f"two results for the cell model={cell.label!r} task={cell.task_name!r} "
+                f"level={cell.level!r} "
                 f"seed={cell.seed}: {seen[key]} and {path}"
             )
         seen[key] = path

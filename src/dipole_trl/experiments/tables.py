@@ -263,7 +263,8 @@ def cross_task(cells: Sequence[RunResults]) -> ResultTable:
     )
     for task in tasks:
         levels_of = {
-            m: sorted({c.level for c in cells if c.task_name == task and c.label == m}) for m in models
+            m: sorted({c.level for c in cells if c.task_name == task and c.label == m})
+            for m in models
         }
         ran = {m: lv for m, lv in levels_of.items() if lv}
         if len({tuple(lv) for lv in ran.values()}) > 1:
