@@ -18,8 +18,9 @@ from dipole_trl.experiments.grad_norms import (
 )
 
 
-def _cell(root, model, norms, *, resumed_from=None):
-    cell = root / model / "close_box-L1" / "seed42"
+def _cell(root, model, norms, *, resumed_from=None, variant=None):
+    name = "close_box-L1" if variant is None else f"close_box-{variant}-L1"
+    cell = root / model / name / "seed42"
     cell.mkdir(parents=True)
     (cell / "config.json").write_text(
         json.dumps(
@@ -27,6 +28,7 @@ def _cell(root, model, norms, *, resumed_from=None):
                 "policy": {"model": model},
                 "task": "close_box",
                 "level": "L1",
+                "variant": variant,
                 "seed": 42,
                 "preset": "quick",
             }
@@ -74,6 +76,10 @@ def test_tail_means_ratio_and_resumed_duplicates(tmp_path):
     assert "| pc_dp3 | close_box | L1 | 42 | 100 | — | 0.500 [0.500] |" in text
     with pytest.raises(ValueError, match="tail"):
         summarize(series, tail=0)
+    # a run on a layout variant names its task as the tables do
+    _cell(tmp_path, "dipole", {"point_encoder": lambda s: 0.4}, variant="shuffled")
+    text = to_markdown(collect(tmp_path))
+    assert "| dipole | close_box (shuffled) | L1 | 42 | 100 | — | 0.400 [0.400] |" in text
 
 
 def test_command_and_bad_rows(tmp_path):

@@ -106,11 +106,13 @@ def collect(root: str | Path, tail: float = 0.25, *, finished_only: bool = False
         summary = summarize(read_grad_norms(cell), tail)
         if not summary["parts"]:
             continue
+        task, layout = config.get("task"), config.get("variant")
         cells.append(
             {
                 "cell": str(cell.relative_to(root)),
                 "model": config.get("policy", {}).get("model"),
-                "task": config.get("task"),
+                # a run on a layout variant is a task of its own, as in the tables
+                "task": task if layout is None else f"{task} ({layout})",
                 "level": config.get("level"),
                 "seed": config.get("seed"),
                 "preset": config.get("preset"),
