@@ -47,6 +47,7 @@ __all__ = [
     "RunResults",
     "read_results",
     "read_run_results",
+    "task_name",
     "write_results",
 ]
 
@@ -93,6 +94,17 @@ class Row:
     trials: int
 
 
+def task_name(task: str, layout: str | None) -> str:
+    """The task as the tables name it: ``pick_soup``, or ``pick_soup (shuffled)`` for a run
+    trained and evaluated on a layout variant (another benchmark setting).
+
+    Examples:
+        >>> task_name("pick_soup", "shuffled")
+        'pick_soup (shuffled)'
+    """
+    return task if layout is None else f"{task} ({layout})"
+
+
 @dataclass(frozen=True)
 class RunResults:
     """One ``results.json`` read against the tables' schema: a (model, task, level, seed)
@@ -115,9 +127,8 @@ class RunResults:
 
     @property
     def task_name(self) -> str:
-        """The task as the tables name it: ``pick_soup``, or ``pick_soup (shuffled)`` for a
-        run trained and evaluated on a layout variant (another benchmark setting)."""
-        return self.task if self.layout is None else f"{self.task} ({self.layout})"
+        """The task as the tables name it (:func:`task_name`)."""
+        return task_name(self.task, self.layout)
 
     @property
     def label(self) -> str:

@@ -34,6 +34,7 @@ import sys
 from pathlib import Path
 
 from dipole_trl.atomic import write_json_atomic, write_text_atomic
+from dipole_trl.results_schema import task_name
 
 __all__ = ["PARTS", "read_grad_norms", "summarize", "collect", "merge", "to_markdown", "main"]
 
@@ -106,13 +107,11 @@ def collect(root: str | Path, tail: float = 0.25, *, finished_only: bool = False
         summary = summarize(read_grad_norms(cell), tail)
         if not summary["parts"]:
             continue
-        task, layout = config.get("task"), config.get("variant")
         cells.append(
             {
                 "cell": str(cell.relative_to(root)),
                 "model": config.get("policy", {}).get("model"),
-                # a run on a layout variant is a task of its own, as in the tables
-                "task": task if layout is None else f"{task} ({layout})",
+                "task": task_name(config.get("task"), config.get("variant")),
                 "level": config.get("level"),
                 "seed": config.get("seed"),
                 "preset": config.get("preset"),
