@@ -155,8 +155,8 @@ def test_one_writer_at_a_time_and_metadata_contradiction(tmp_path):
     w.close()
 
 
-def _write_benchmark(root, task, version):
-    metadata = {"task": task, "benchmark_version": version}
+def _write_benchmark(root, task, version, level=None):
+    metadata = {"task": task, "benchmark_version": version, "level": level}
     with DemonstrationWriter(root, metadata=metadata, capacity=50) as w:
         w.add_episode(_make_episode(0, 6))
     return root
@@ -183,6 +183,13 @@ def test_a_dataset_of_another_benchmark_version_is_refused_naming_file_and_versi
     assert DemonstrationBuffer(current, horizon=2).num_episodes == 1
     other = _write_benchmark(tmp_path / "other", "someone_elses_task", 1)
     assert DemonstrationBuffer(other, horizon=2).num_episodes == 1
+    # a level the last version left alone keeps its data (pick_soup L0 is version 4's);
+    # the levels it changed do not
+    l0 = _write_benchmark(tmp_path / "l0", "pick_soup", 4, level="L0")
+    assert DemonstrationBuffer(l0, horizon=2).num_episodes == 1
+    l1 = _write_benchmark(tmp_path / "l1", "pick_soup", 4, level="L1")
+    with pytest.raises(ValueError, match="benchmark_version 4 for task 'pick_soup', expected 5"):
+        DemonstrationBuffer(l1, horizon=2)
 
 
 def test_capacity_is_enforced(tmp_path):

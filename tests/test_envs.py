@@ -175,6 +175,31 @@ def test_each_level_changes_what_it_claims_and_nothing_else(level):
     assert not np.allclose(placements[0], placements[1])
 
 
+def test_at_l1_the_table_turns_under_a_layout_fixed_in_the_world():
+    """The paper's L1 turns the table as a visual change: the table body takes the yaw, the
+    objects keep the world positions of their slots (as at L0), the expert still succeeds."""
+    from dipole_trl.envs.tasks.pick_place import PickSoupEnv
+
+    def target_xy_and_table_yaw(sim, seed):
+        sim.reset(seed)
+        w, _, _, z = sim.data.xquat[sim._table]
+        return sim.data.xpos[sim.body_id("target")][:2].copy(), math.atan2(2 * w * z, 1 - 2 * z * z)
+
+    spread = {}
+    for level in ("L0", "L1"):
+        sim = PickSoupEnv(level, "iid", render=False, expert=True)
+        xy, yaw = zip(*(target_xy_and_table_yaw(sim, seed) for seed in range(30)))
+        spread[level] = np.ptp(np.array(xy), axis=0)
+        turns = {round(math.degrees(y)) % 360 for y in yaw}
+        assert len(turns) == 1 if level == "L0" else len(turns) > 10  # the table does turn
+        sim.reset(3)  # the expert grasps at the world slot, on the turned table
+        assert any(sim.step(sim.expert_action()) for _ in range(sim.MAX_STEPS))
+        sim.close()
+    # the target stays in its ~10 cm slot at L1 as at L0 (44 x 48 cm at benchmark
+    # version 4, when the layout turned with the table)
+    assert np.all(spread["L1"] < 0.12) and np.all(spread["L0"] < 0.12), spread
+
+
 def test_l2_changes_rendered_extrinsics_and_l1_does_not():
     for level, differs in (("L1", False), ("L2", True)):
         env = _make_base("close_box", level, image_size=32, seed=0)
@@ -385,7 +410,10 @@ def test_pick_tasks_jitter_the_home_and_keep_each_seeds_layout():
     assert np.all(np.abs(homes - centre) <= jitter + 1e-9)
     # the draws fill the box: each axis spans most of its width, and differ per seed
     assert np.all(homes.max(0) - homes.min(0) > 1.5 * jitter)
-    assert sim.BENCHMARK_VERSION == 4 and benchmark_version_of("pick_soup") == 4
+    assert sim.BENCHMARK_VERSION == 5 and benchmark_version_of("pick_soup") == 5
+    # L0 episodes are those of version 4 (the table turns under the slots from L1 on)
+    assert benchmark_version_of("pick_soup", "L0") == 4
+    assert benchmark_version_of("pick_soup", "L1") == 5
     sim.HOME_JITTER = (0.0, 0.0, 0.0)  # the fixed home of version 2: the same layouts
     for seed in range(5):
         sim.reset(seed)
@@ -394,7 +422,8 @@ def test_pick_tasks_jitter_the_home_and_keep_each_seeds_layout():
     sim.close()
     box = CloseBoxEnv("L0", "iid", render=False)
     box.reset(0)
-    assert np.allclose(box.data.mocap_pos[box._mocap], centre) and box.BENCHMARK_VERSION == 2
+    assert np.allclose(box.data.mocap_pos[box._mocap], centre) and box.BENCHMARK_VERSION == 3
+    assert benchmark_version_of("close_box", "L0") == 2
     box.close()
 
 

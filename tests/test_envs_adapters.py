@@ -88,7 +88,7 @@ def test_torchrl_and_gymnasium_adapters_give_identical_observations():
     """Same task, seed and actions: every entry of the two APIs is equal, step by step."""
     kwargs = dict(image_size=32, num_points=48)
     trl = make_env("pick_juice", "L2", "ood", seed=11, expert=True, **kwargs)
-    gym_env = gym.make("dipole_trl/PickJuice-L2-OOD-v4", **kwargs)
+    gym_env = gym.make("dipole_trl/PickJuice-L2-OOD-v5", **kwargs)
     td = trl.reset()
     obs, info = gym_env.reset(seed=11)
     assert info["episode_seed"] == trl.base_env.episode_seed == episode_seed_of(11, 0)

@@ -141,7 +141,7 @@ def test_command_rejects_an_unknown_task(tmp_path):
 # ---------------------------------------------------------------------- gymnasium
 def test_every_task_level_split_has_a_gym_id():
     assert len(GYM_IDS) == len(TASKS) * len(LEVELS) * len(SPLITS)
-    assert gym_id("pick_soup", "L1", "ood") == "dipole_trl/PickSoup-L1-OOD-v4"
+    assert gym_id("pick_soup", "L1", "ood") == "dipole_trl/PickSoup-L1-OOD-v5"
     assert all(i in gym.registry for i in GYM_IDS)
     assert dipole_trl.envs.register_envs() == GYM_IDS  # idempotent
 
@@ -168,8 +168,8 @@ def test_gym_env_reports_success_in_info():
 
 
 def test_gym_seed_reproduces_the_first_frame():
-    a = gym.make("dipole_trl/StackCube-L2-OOD-v2", image_size=32, num_points=0)
-    b = gym.make("dipole_trl/StackCube-L2-OOD-v2", image_size=32, num_points=0)
+    a = gym.make("dipole_trl/StackCube-L2-OOD-v3", image_size=32, num_points=0)
+    b = gym.make("dipole_trl/StackCube-L2-OOD-v3", image_size=32, num_points=0)
     assert np.array_equal(a.reset(seed=9)[0]["rgb"], b.reset(seed=9)[0]["rgb"])
     assert "point_cloud" not in a.reset(seed=9)[0]
 

@@ -264,7 +264,7 @@ def test_mixed_versions_and_presets_are_refused(grid):
     _write(grid, "rgb_resnet18", "stack_cube", "L1", (1, 1), version=1)
     _write(grid, "dipole", "stack_cube", "L1", (1, 1), version=2)
     cells, _ = load_results(grid)
-    with pytest.raises(ValueError, match="benchmark_version of task 'stack_cube'.*2 in"):
+    with pytest.raises(ValueError, match="benchmark_version of task 'stack_cube' at L1.*2 in"):
         build_tables(cells)
     (grid / "dipole-False" / "stack_cube" / "L1" / "42" / "results.json").unlink()
     (grid / "rgb_resnet18-False" / "stack_cube" / "L1" / "42" / "results.json").unlink()
@@ -282,7 +282,22 @@ def test_each_task_may_have_its_own_benchmark_version(grid):
     cells, _ = load_results(grid)
     tables = build_tables(cells)
     text = render_markdown(tables, cells, [])
-    assert "benchmark_version 1 (close_box), 3 (pick_tomato)" in text
+    assert "benchmark_version 1 (close_box L0), 1 (close_box L1), 3 (pick_tomato L1)" in text
+
+
+def test_a_task_may_keep_an_earlier_version_at_a_level_the_new_one_left_alone(grid):
+    # pick_soup L0 is version 4's, its L1 version 5's: the cross-level table sets them side
+    # by side; an L1 cell of version 4 beside one of version 5 is still refused
+    for model in ("dipole", "pc_dp3"):
+        _write(grid, model, "pick_soup", "L0", (40, 10), blind=(4, 0), version=4)
+        _write(grid, model, "pick_soup", "L1", (30, 5), blind=(4, 0), version=5)
+    tables, _, _ = _tables(grid)
+    # dipole L1: close_box 40 + 35, pick_tomato 12 + 8, pick_soup 30 + 5 of 300
+    assert tables["Cross-level"].values[("L1", "dipole")] == Rate(130, 300)
+    _write(grid, "rgb_resnet18", "pick_soup", "L1", (0, 0), blind=(4, 0), version=4)
+    cells, _ = load_results(grid)
+    with pytest.raises(ValueError, match="benchmark_version of task 'pick_soup' at L1"):
+        build_tables(cells)
 
 
 def test_duplicate_cell_is_refused(grid):

@@ -146,7 +146,7 @@ def write_results(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], **
     Raises:
         TypeError: the payload is not JSON (nothing is written).
     """
-    version = benchmark_version_of(str(run.get("task", "")))
+    version = benchmark_version_of(str(run.get("task", "")), run.get("level"))
     payload = {
         "format": RESULTS_FORMAT,
         "version": RESULTS_VERSION,

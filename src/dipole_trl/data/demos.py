@@ -39,7 +39,7 @@ def dataset_dir(
     """
     from dipole_trl.envs.make import benchmark_version_of
 
-    version = benchmark_version_of(task)
+    version = benchmark_version_of(task, level)
     cell = f"{task}-{level}" if variant is None else f"{task}-{level}-{variant}"
     name = f"{cell}-{image_size}px-{num_points}pts-seed{seed}-v{version}"
     if dart_noise > 0.0:

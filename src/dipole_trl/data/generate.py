@@ -48,7 +48,7 @@ from tqdm import tqdm
 from dipole_trl.data import DemonstrationWriter
 from dipole_trl.data.dart import DartExpertPolicy
 from dipole_trl.envs.core import episode_seed_of
-from dipole_trl.envs.make import TASKS, make_env, task_class
+from dipole_trl.envs.make import TASKS, benchmark_version_of, make_env, task_class
 from dipole_trl.envs.observation import EPISODE_KEY, EXPERT_ACTION_KEY
 from dipole_trl.envs.randomization import LEVELS, SPLITS
 from dipole_trl.keys import (
@@ -161,7 +161,7 @@ def generate(
         raise ValueError(f"dart_steps: got {dart_steps} with dart_noise 0, expected a noise > 0")
     metadata = {
         "task": task,
-        "benchmark_version": cls.BENCHMARK_VERSION,
+        "benchmark_version": benchmark_version_of(task, level),
         "level": level,
         "split": split,
         "variant": variant,

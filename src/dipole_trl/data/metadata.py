@@ -99,7 +99,7 @@ def check_benchmark_version(root: str | os.PathLike, meta: dict[str, Any]) -> No
         return
     from dipole_trl.envs.make import benchmark_version_of
 
-    expected = benchmark_version_of(str(task))
+    expected = benchmark_version_of(str(task), info.get("level"))
     if expected is not None and recorded != expected:
         raise ValueError(
             f"{Path(root) / METADATA_FILE}: benchmark_version {recorded!r} for task {task!r}, "

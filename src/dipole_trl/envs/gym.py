@@ -39,9 +39,9 @@ __all__ = ["SimGymEnv", "TabletopGymEnv", "gym_id", "register_envs", "GYM_IDS"]
 
 
 def gym_id(task: str, level: str, split: str) -> str:
-    """``gym_id("pick_soup", "L1", "ood")`` -> ``"dipole_trl/PickSoup-L1-OOD-v3"``."""
+    """``gym_id("pick_soup", "L1", "ood")`` -> ``"dipole_trl/PickSoup-L1-OOD-v5"``."""
     camel = "".join(part.capitalize() for part in task.split("_"))
-    return f"dipole_trl/{camel}-{level}-{split.upper()}-v{benchmark_version_of(task)}"
+    return f"dipole_trl/{camel}-{level}-{split.upper()}-v{benchmark_version_of(task, level)}"
 
 
 class SimGymEnv(gymnasium.Env):

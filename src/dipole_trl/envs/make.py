@@ -51,14 +51,19 @@ def task_class(task: str) -> type:
     return TASKS[task]
 
 
-def benchmark_version_of(task: str) -> int | None:
+def benchmark_version_of(task: str, level: str | None = None) -> int | None:
     """The benchmark version of ``task``'s envs in this dipole_trl, ``None`` for another task.
 
-    Needs no MetaWorld install: a dataset's recorded version can be checked anywhere.
+    With a ``level``, the version of that level's episodes: the version at which they last
+    changed (a task's ``LEVEL_SINCE``), so that data and results of a level that a new
+    version left alone stay valid. Needs no MetaWorld install: a dataset's recorded
+    version can be checked anywhere.
 
     Examples:
         >>> benchmark_version_of("close_box") == TASKS["close_box"].BENCHMARK_VERSION
         True
+        >>> benchmark_version_of("pick_soup", "L1"), benchmark_version_of("pick_soup", "L0")
+        (5, 4)
         >>> benchmark_version_of("someone_elses_task") is None
         True
     """
@@ -67,7 +72,9 @@ def benchmark_version_of(task: str) -> int | None:
 
         return MetaWorldSim.BENCHMARK_VERSION
     cls = TASKS.get(task)
-    return None if cls is None else int(cls.BENCHMARK_VERSION)
+    if cls is None:
+        return None
+    return int(cls.LEVEL_SINCE.get(level, cls.BENCHMARK_VERSION))
 
 
 def make_sim(task: str, level: str = "L0", split: str = "iid", options: EnvOptions | None = None):

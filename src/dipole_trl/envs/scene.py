@@ -8,8 +8,8 @@ Frames and units (metres, radians, quaternions ``w, x, y, z``)::
 
     world   z up, floor at z = 0, the table centred on the z axis
     table   origin at the centre of the table top (z = TABLE_HEIGHT in the world),
-            rotated about z by the table yaw (level L1 and above); every task lays out
-            its objects in this frame
+            axes of the world; every task lays out its objects in this frame. At L1 and
+            above the table turns about z under it (the table yaw), the layout does not
     hand    origin between the fingertips; identity orientation = fingers pointing
             down (-z), closing along the hand's x axis
 

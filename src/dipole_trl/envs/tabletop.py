@@ -55,10 +55,15 @@ logger = logging.getLogger(__name__)
 # distractors always draw training cells; observations and demonstrations carry
 # ("observation", "point_color").
 # 3 (pick-and-place tasks only; the others stay at 2): the hand starts from a home pose
-# jittered per episode (TabletopSim.HOME_JITTER). Each task records its own version
-# (its class's BENCHMARK_VERSION); this constant is the version of the tasks that keep
-# the common default.
-BENCHMARK_VERSION = 2
+# jittered per episode (TabletopSim.HOME_JITTER).
+# 4 (pick-and-place tasks only): the objects in slots (tasks/pick_place.py).
+# 3 for the others, 5 for pick-and-place: at L1 and L2 the table turns under a layout that
+# stays fixed in the world, since the paper's L1 turns the table as a visual change; until
+# then the layout turned with the table, which carried the slots over the whole table
+# (docs/results.md, section (c)). L0 episodes did not change (TabletopSim.LEVEL_SINCE).
+# Each task records its own version (its class's BENCHMARK_VERSION); this constant is the
+# version of the tasks that keep the common default.
+BENCHMARK_VERSION = 3
 
 # Zero-shot variants (the paper's Table 5). Receptacle swaps and layout variants (``scatter``, ``shuffled``) apply to pick-and-place
 # tasks only.
@@ -153,6 +158,9 @@ class TabletopSim(SimulatorBase):
     )
     # What the demonstration datasets record about the suite.
     BENCHMARK_VERSION: int = BENCHMARK_VERSION
+    # Levels whose episodes have not changed since an earlier version -> that version:
+    # their data and results stay valid (envs.make.benchmark_version_of).
+    LEVEL_SINCE: dict[str, int] = {"L0": 2}
     ACTION_DOC = (
         "ee position (3), ee quaternion wxyz (4), finger targets (2); absolute, world frame"
     )
@@ -253,23 +261,23 @@ class TabletopSim(SimulatorBase):
         return i
 
     # ------------------------------------------------------------------ frames
+    # The table frame sits at the centre of the table top with the world's axes: the
+    # table turns under it (L1+, ``table_yaw``), the layout and the robot do not.
     def table_to_world(self, p) -> np.ndarray:
         """A table-frame point (metres) in the world frame."""
-        c, s = math.cos(self.table_yaw), math.sin(self.table_yaw)
         x, y, z = p
-        return np.array([c * x - s * y, s * x + c * y, TABLE_HEIGHT + z])
+        return np.array([x, y, TABLE_HEIGHT + z])
 
     def world_to_table(self, p) -> np.ndarray:
-        c, s = math.cos(self.table_yaw), math.sin(self.table_yaw)
         x, y, z = p
-        return np.array([c * x + s * y, -s * x + c * y, z - TABLE_HEIGHT])
+        return np.array([x, y, z - TABLE_HEIGHT])
 
     def set_free_body(self, body: str, pos_table, yaw_table: float = 0.0) -> None:
         """Puts a free-jointed body at a table-frame position and yaw, at rest."""
         b = self.body_id(body)
         adr = self.model.jnt_qposadr[self.model.body_jntadr[b]]
         self.data.qpos[adr : adr + 3] = self.table_to_world(pos_table)
-        self.data.qpos[adr + 3 : adr + 7] = yaw_quat(self.table_yaw + yaw_table)
+        self.data.qpos[adr + 3 : adr + 7] = yaw_quat(yaw_table)
         dof = self.model.jnt_dofadr[self.model.body_jntadr[b]]
         self.data.qvel[dof : dof + 6] = 0.0
 
@@ -277,20 +285,18 @@ class TabletopSim(SimulatorBase):
         """Moves a joint-less body (a fixture) to a table-frame position and yaw."""
         b = self.body_id(body)
         self.model.body_pos[b] = self.table_to_world(pos_table)
-        self.model.body_quat[b] = yaw_quat(self.table_yaw + yaw_table)
+        self.model.body_quat[b] = yaw_quat(yaw_table)
 
     def body_pose_table(self, body: str) -> tuple[np.ndarray, float]:
-        """A body's position (table frame) and yaw relative to the table."""
+        """A body's position and yaw in the table frame."""
         b = self.body_id(body)
         q = self.data.xquat[b]
         yaw = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
-        return self.world_to_table(self.data.xpos[b]), math.remainder(
-            yaw - self.table_yaw, 2 * math.pi
-        )
+        return self.world_to_table(self.data.xpos[b]), yaw
 
     def waypoint(self, p_table, yaw_table: float, fingers: float, **kwargs) -> Waypoint:
         """A :class:`Waypoint` from a table-frame position and yaw."""
-        return Waypoint(self.table_to_world(p_table), self.table_yaw + yaw_table, fingers, **kwargs)
+        return Waypoint(self.table_to_world(p_table), yaw_table, fingers, **kwargs)
 
     def touching(self, geom_ids, other_ids=None) -> bool:
         """Whether any geom of ``geom_ids`` is in contact (with one of ``other_ids``; default any)."""

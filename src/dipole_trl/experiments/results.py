@@ -77,24 +77,25 @@ def load_results(root: str | os.PathLike) -> tuple[list[RunResults], list[tuple[
     return cells, skipped
 
 
-def _version_field(task: str) -> str:
-    """The name under which a cell's version is compared: each task has its own."""
-    return f"benchmark_version of task {task!r}"
+def _version_field(task: str, level: str) -> str:
+    """The name under which a cell's version is compared: each task and level has its own
+    (a level's episodes can stay those of an earlier version, ``TabletopSim.LEVEL_SINCE``)."""
+    return f"benchmark_version of task {task!r} at {level}"
 
 
 def check_consistent(cells: Sequence[RunResults]) -> None:
-    """Refuses cells of different ``benchmark_version`` (within a task: each task has its
-    own version), ``preset`` or training setting (:data:`SETTING_FIELDS`, for the cells
+    """Refuses cells of different ``benchmark_version`` (within a task and level: each has
+    its own version), ``preset`` or training setting (:data:`SETTING_FIELDS`, for the cells
     whose file records it); names the field."""
     recorded = [  # per cell: the fields it records, and its file
         (
-            {_version_field(c.task): c.benchmark_version, "preset": c.preset}
+            {_version_field(c.task, c.level): c.benchmark_version, "preset": c.preset}
             | {f"config.{k}": v for k, v in c.setting.items()},
             c.path,
         )
         for c in cells
     ]
-    versions = sorted({_version_field(c.task) for c in cells})
+    versions = sorted({_version_field(c.task, c.level) for c in cells})
     for name in (*versions, "preset", *(f"config.{n}" for n in SETTING_FIELDS)):
         values: dict[str, tuple[Any, Path]] = {}  # JSON spelling (lists hash) -> (value, a file)
         for fields, path in recorded:

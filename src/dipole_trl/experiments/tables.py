@@ -38,9 +38,9 @@ the paper's average only beside its own tasks.
 
 Bad input: a file that is not valid JSON or breaks the schema is reported (stderr and
 the "skipped" list of the output) and skipped; the grid re-runs that cell. Cells of
-different ``benchmark_version``, ``preset`` or training setting (:data:`SETTING_FIELDS`
-of the file's ``config``, where it has one) are never mixed: the command refuses,
-naming the field, its values and a file of each. Two files for the same cell are refused.
+different ``benchmark_version`` (per task and level), ``preset`` or training setting
+(:data:`SETTING_FIELDS` of the file's ``config``, where it has one) are never mixed: the
+command refuses, naming the field, its values and a file of each. Two files for the same cell are refused.
 """
 
 from __future__ import annotations
@@ -507,11 +507,12 @@ def _markdown(table: ResultTable) -> str:
 
 
 def _versions(cells: Sequence[RunResults]) -> str:
-    """``"2"`` where every task has one version, else ``"2 (close_box), 3 (pick_soup)"``."""
-    by_task = {c.task_name: c.benchmark_version for c in cells}
-    if len(set(map(str, by_task.values()))) == 1:
-        return str(next(iter(by_task.values())))
-    return ", ".join(f"{v} ({t})" for t, v in sorted(by_task.items()))
+    """``"2"`` where every cell has one version, else per task and level, e.g.
+    ``"2 (close_box L0), 4 (pick_soup L0), 5 (pick_soup L1)"``."""
+    by_cell = {(c.task_name, c.level): c.benchmark_version for c in cells}
+    if len(set(map(str, by_cell.values()))) == 1:
+        return str(next(iter(by_cell.values())))
+    return ", ".join(f"{v} ({t} {lvl})" for (t, lvl), v in sorted(by_cell.items()))
 
 
 def render_markdown(

@@ -141,8 +141,10 @@ class PickPlaceEnv(TabletopSim):
     # after the first step says which object is the target (docs/results.md, "The pick
     # task"), so only the first window taught the policies to find it in the scene.
     # 4: the objects in slots (module constants OBJECT_SLOTS, RECEPTACLE_SLOT); version
-    # 3's scatter is the ``scatter`` variant.
-    BENCHMARK_VERSION = 4
+    # 3's scatter is the ``scatter`` variant. 5: the table turns under the slots at L1+
+    # (envs/tabletop.py); L0 is version 4's.
+    BENCHMARK_VERSION = 5
+    LEVEL_SINCE = {"L0": 4}
     HOME_JITTER = (0.15, 0.08, 0.05)
     TARGET: tuple[str, str] = ("can", "red")
     SAME_SHAPE_COLOURS: tuple[str, str] = ("blue", "green")
