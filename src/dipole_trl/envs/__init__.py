@@ -15,7 +15,7 @@ Layers, bottom-up::
   the point cloud (``DepthToPointCloud``); ``success`` in the done spec.
 * :data:`TASKS` -- tabletop task name -> simulator class; MetaWorld tasks are
   ``"metaworld/<name>"``; :data:`LEVELS`, :data:`SPLITS`, :data:`VARIANTS`.
-* Gymnasium ids ``dipole_trl/<Task>-<Level>-<Split>-v2`` (see :mod:`dipole_trl.envs.gym`).
+* Gymnasium ids ``dipole_trl/<Task>-<Level>-<Split>-v<N>`` (see :mod:`dipole_trl.envs.gym`).
 
 Commands: ``python -m dipole_trl.data.generate`` (demonstrations),
 ``python -m dipole_trl.evaluation.benchmark_table`` (expert and blind-replay table),

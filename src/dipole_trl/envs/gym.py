@@ -18,7 +18,7 @@ Observations are a dict built by the TorchRL env's
 Examples:
     >>> import gymnasium as gym
     >>> import dipole_trl.envs
-    >>> env = gym.make("dipole_trl/CloseBox-L1-OOD-v2", image_size=32, num_points=64)
+    >>> env = gym.make("dipole_trl/CloseBox-L1-OOD-v3", image_size=32, num_points=64)
     >>> obs, info = env.reset(seed=0)
     >>> obs["point_cloud"].shape, info["success"]
     ((64, 3), False)
