@@ -309,6 +309,21 @@ def test_duplicate_cell_is_refused(grid):
         load_results(grid)
 
 
+def test_several_grids_make_one_set_of_tables_and_a_cell_in_two_is_refused(
+    grid, tmp_path_factory
+):
+    other, tmp_path = tmp_path_factory.mktemp("other_grid"), tmp_path_factory.mktemp("out")
+    _write(other, "dipole", "pick_soup", "L0", (40, 10), blind=(4, 0), version=4)
+    out = tmp_path / "all.md"
+    assert main([str(grid), str(other), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "Generated from 10 `results.json` cells" in text and "| pick_soup |" in text
+    _write(other, "dipole", "close_box", "L1", (1, 1))  # grid has this cell already
+    with pytest.raises(ValueError, match="two results for the cell model='dipole'"):
+        load_results(grid, other)
+    assert main([str(grid), str(other), "--out", str(tmp_path / "none.md")]) == 2
+
+
 def test_corrupt_files_are_reported_and_skipped(grid, tmp_path):
     bad = grid / "broken" / "results.json"
     bad.parent.mkdir()

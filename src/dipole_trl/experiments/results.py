@@ -30,8 +30,11 @@ __all__ = ["load_results", "check_consistent"]
 logger = logging.getLogger(__name__)
 
 
-def load_results(root: str | os.PathLike) -> tuple[list[RunResults], list[tuple[Path, str]]]:
-    """Every ``root/**/results.json``: ``(cells, skipped)``, ``skipped = [(path, reason)]``.
+def load_results(
+    root: str | os.PathLike, *more: str | os.PathLike
+) -> tuple[list[RunResults], list[tuple[Path, str]]]:
+    """Every ``root/**/results.json`` (and ``more/**/results.json``, to set several grids
+    side by side): ``(cells, skipped)``, ``skipped = [(path, reason)]``.
 
     Raises:
         ValueError: two files describe the same cell (model, pretrained, task, level, seed).
@@ -54,11 +57,12 @@ def load_results(root: str | os.PathLike) -> tuple[list[RunResults], list[tuple[
         >>> [p.parent.name for p, _ in skipped]
         ['b']
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"results directory {root} does not exist")
+    roots = [Path(r) for r in (root, *more)]
+    for r in roots:
+        if not r.is_dir():
+            raise FileNotFoundError(f"results directory {r} does not exist")
     cells, skipped, seen = [], [], {}
-    for path in sorted(root.rglob("results.json")):
+    for path in (p for r in roots for p in sorted(r.rglob("results.json"))):
         try:
             cell = read_run_results(path)
         except ResultsError as err:

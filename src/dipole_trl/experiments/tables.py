@@ -2,9 +2,10 @@
 
 Usage::
 
-    python -m dipole_trl.experiments.tables DIR --out FILE.md [--plot FILE.png] [--threshold 0.01]
+    python -m dipole_trl.experiments.tables DIR [DIR ...] --out FILE.md [--plot FILE.png] [--threshold 0.01]
 
-Reads every ``DIR/**/results.json`` (nothing else) of this schema, one file per cell
+Reads every ``DIR/**/results.json`` of each ``DIR`` (nothing else; several grids make one
+set of tables) of this schema, one file per cell
 (model x task x level x seed), as the evaluation suite writes it::
 
     {"format": "dipole_trl.results", "version": 1, "benchmark_version": 2, "preset": "quick",
@@ -605,9 +606,14 @@ def plot_tables(tables: Sequence[ResultTable], path: str | os.PathLike) -> Path:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m dipole_trl.experiments.tables",
-        description="Write the paper's comparison tables from DIR/**/results.json.",
+        description="Write the paper's comparison tables from DIR/**/results.json of each DIR.",
     )
-    parser.add_argument("dir", help="grid output directory holding the cells' results.json")
+    parser.add_argument(
+        "dirs",
+        nargs="+",
+        metavar="DIR",
+        help="grid output directories holding the cells' results.json (several: one table)",
+    )
     parser.add_argument("--out", required=True, help="Markdown file to write")
     parser.add_argument("--plot", default=None, help="PNG to write (default: --out with .png)")
     parser.add_argument(
@@ -621,7 +627,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     plot = Path(args.plot) if args.plot else out.with_suffix(".png")
     try:
-        cells, skipped = load_results(args.dir)
+        cells, skipped = load_results(*args.dirs)
         tables = build_tables(cells, threshold=args.threshold)
     except (ValueError, FileNotFoundError) as err:
         sys.stderr.write(f"error: {err}\n")
