@@ -218,6 +218,51 @@ def test_a_bad_preset_or_flag_is_refused_before_it_is_stored(tmp_path, capsys):
     assert not (tmp_path / "grid.json").exists()
 
 
+_MARK_CELL = """
+import os
+open(os.environ["CELL_RAN_FILE"], "a").write("ran\\n")
+"""
+
+
+def test_a_cell_at_another_precision_than_the_finished_ones_is_not_run(
+    tmp_path, capsys, monkeypatch
+):
+    # "auto" is bf16 on an AVX-512 BF16 CPU and fp32 on an AVX2 one; the tables refuse the
+    # mix, so the grid refuses to train the cell instead of finding out after it
+    from dipole_trl.evaluation import write_results
+    from dipole_trl.experiments.grid import GridCell, GridConfig, main, precision_here
+    from dipole_trl.training import autocast_dtype
+
+    recipe = tmp_path / "mark_cell.py"
+    recipe.write_text(_MARK_CELL)
+    ran = tmp_path / "ran.txt"
+    monkeypatch.setenv("CELL_RAN_FILE", str(ran))
+    out = tmp_path / "grid"
+    finished = GridCell("pc_dp3", "close_box", "L0", 42).directory(out) / "results.json"
+    row = dict(split="iid", policy="trained", successes=1, trials=2, success_rate=0.5)
+    run = dict(model="pc_dp3", task="close_box", level="L0", seed=42, pretrained=None)
+    write_results(finished, [row], preset="smoke", train={"precision": "bf16"}, **run)
+    argv = ["--models", "pc_dp3", "dipole", "--tasks", "close_box", "--levels", "L0",
+            "--preset", "smoke", "--out", str(out), "--recipe", str(recipe)]  # fmt: skip
+
+    assert main([*argv, "--", "--precision", "fp32"]) == 1
+    assert not ran.exists()  # never started
+    status = _status(out, "dipole")
+    assert status["state"] == "failed" and status["attempts"] == 0
+    assert "trains at fp32" in status["error_tail"] and str(finished) in status["error_tail"]
+    assert "at bf16" in status["error_tail"]
+    assert str(finished) in capsys.readouterr().err
+    # at the finished cell's precision it runs (the marker recipe writes no results)
+    write_results(finished, [row], preset="smoke", train={"precision": "fp32"}, **run)
+    assert main([*argv, "--", "--precision", "fp32"]) == 1  # incomplete: no results.json
+    assert ran.read_text() == "ran\n"
+    assert _status(out, "dipole")["state"] == "incomplete"
+    # "auto" resolves as the training job resolves it on this machine
+    cell, data = GridCell("dipole", "close_box", "L0", 42), out / "data"
+    auto = "fp32" if autocast_dtype("auto", "cpu") is None else "bf16"
+    assert precision_here(cell, out, GridConfig("smoke", ("--precision", "auto")), data) == auto
+
+
 _SLOW_CELL = """
 import os, signal, sys, time
 open(os.environ["CELL_PID_FILE"], "w").write(str(os.getpid()))

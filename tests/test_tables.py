@@ -464,6 +464,34 @@ def test_metaworld_table_is_iid_at_l0_beside_dp3s_published_numbers(tmp_path):
     assert cross.rows[-1][0] == "mean over tasks" and cross.rows[-1][-1] == "—"
 
 
+def test_cells_trained_at_another_precision_are_refused(grid):
+    # "auto" precision is bf16 on an AVX-512 BF16 CPU and fp32 on an AVX2 one: the same
+    # grid command run on two machines gives cells that must not share a table
+    for path in sorted(grid.rglob("results.json")):
+        data = json.loads(path.read_text())
+        data["train"] = {"steps": 4800, "precision": "fp32"}
+        path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    assert {c.precision for c in cells} == {"fp32"}
+    build_tables(cells)  # one precision: fine
+    path = _write(grid, "dipole", "stack_cube", "L1", (1, 1))
+    data = json.loads(path.read_text())
+    data["train"] = {"steps": 4800, "precision": "bf16"}
+    path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    with pytest.raises(ValueError, match=r"train\.precision.*'(bf16|fp32)'.*'(fp32|bf16)'"):
+        build_tables(cells)
+    # a file that does not say (older results) is compared on what it records
+    del data["train"]
+    path.write_text(json.dumps(data))
+    cells, _ = load_results(grid)
+    build_tables(cells)
+    data["train"] = {"precision": 16}
+    path.write_text(json.dumps(data))
+    _, skipped = load_results(grid)
+    assert any("train" in reason and "precision" in reason for _, reason in skipped)
+
+
 def test_a_preset_with_other_flags_is_another_setting(grid):
     # a pick cell run as "quick" at 96 px is refused beside 64 px cells, naming the field
     for path in sorted(grid.rglob("results.json")):

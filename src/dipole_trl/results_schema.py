@@ -124,6 +124,9 @@ class RunResults:
     #: the layout variant the run trained on (``config.variant``, e.g. ``"shuffled"``); its
     #: rows of that variant are its own rows. ``None``: the task's own layout.
     layout: str | None = None
+    #: the precision training ran at (``train.precision``: ``"fp32"`` or ``"bf16"``), which
+    #: ``precision="auto"`` resolves per machine; ``None`` where the file does not say
+    precision: str | None = field(default=None, compare=False)
 
     @property
     def task_name(self) -> str:
@@ -250,8 +253,14 @@ def read_run_results(path: str | os.PathLike) -> RunResults:
         {"variant": None, **config} if isinstance(config, dict) else {"variant": None},
         "variant", str, f"{where}: config", allow_none=True,
     )
+    train = data.get("train")
+    precision = _require(
+        {"precision": None, **train} if isinstance(train, dict) else {"precision": None},
+        "precision", str, f"{where}: train", allow_none=True,
+    )
     return RunResults(
-        path=path, rows=tuple(rows), setting=_setting(config, where), layout=layout, **head
+        path=path, rows=tuple(rows), setting=_setting(config, where), layout=layout,
+        precision=precision, **head,
     )
 
 

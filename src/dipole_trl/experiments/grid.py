@@ -39,6 +39,12 @@ Resuming, at cell granularity:
   output is appended to the cell's ``grid.log``. Failed and incomplete cells run again
   on the next call.
 
+The tables refuse cells trained at two precisions, and ``--precision auto`` (the
+``quick`` preset's) is bf16 on a CPU with AVX-512 BF16 or AMX and fp32 on others: a cell
+that would train at another precision than the grid's finished cells is not run (state
+``failed``, the reason in ``error_tail``). A grid spread over several kinds of machine
+pins it: ``-- --precision fp32``.
+
 ``DIR/grid.json`` holds the grid's configuration (preset and pass-through flags) and
 every cell ever asked for. A later call on the same ``DIR`` may add cells, but one with
 another preset or other pass-through flags is refused (exit status 2), naming the
@@ -229,6 +235,33 @@ def cell_is_done(cell: GridCell, root: str | os.PathLike, preset: str) -> bool:
     return bool(found.rows) and ran == (cell.model, cell.task, cell.level, cell.seed, preset)
 
 
+def precision_here(
+    cell: GridCell, root: Path, config: GridConfig, data_dir: Path, device: str | None = None
+) -> str:
+    """The precision ``cell`` would train at on this machine, ``"fp32"`` or ``"bf16"``:
+    ``--precision auto`` (the ``quick`` preset's) is bf16 on a CPU with AVX-512 BF16 or AMX
+    and on a bf16 GPU, fp32 elsewhere."""
+    from dipole_trl.runtime import resolve_device
+    from dipole_trl.train import parse_config
+    from dipole_trl.training import autocast_dtype
+
+    cfg = parse_config(cell_command(cell, root, config, data_dir, None, device)[3:])
+    return "fp32" if autocast_dtype(cfg.precision, resolve_device(cfg.device)) is None else "bf16"
+
+
+def other_precision(root: Path, precision: str) -> tuple[str, Path] | None:
+    """A finished cell of the grid in ``root`` that trained at another precision than
+    ``precision``: ``(its precision, its results.json)``, or ``None``."""
+    for path in sorted(root.rglob("results.json")):
+        try:
+            found = read_run_results(path)
+        except ResultsError:
+            continue
+        if found.precision not in (None, precision):
+            return found.precision, path
+    return None
+
+
 def cell_command(
     cell: GridCell,
     root: Path,
@@ -290,6 +323,25 @@ def run_cell(
         os.replace(results, out / "results.json.corrupt")
     recipe = None if recipe is None else Path(recipe)
     cmd = cell_command(cell, root, config, Path(data_dir), recipe, device)
+    # The tables refuse cells of two precisions: refuse before training, not after it.
+    here = precision_here(cell, root, config, Path(data_dir), device)
+    other = other_precision(root, here)
+    if other is not None:
+        status = {
+            **asdict(cell),
+            "state": "failed",
+            "attempts": int(status.get("attempts", 0)),
+            "command": cmd,
+            "error_tail": (
+                f"not run: on this machine the cell trains at {here}, but {other[1]} trained "
+                f"at {other[0]}, and cells of two precisions cannot share a table. Run it "
+                f"where --precision auto gives {other[0]}, or start a grid in another --out "
+                f"with -- --precision {other[0]} (or fp32) beside the other flags."
+            ),
+        }
+        write_json_atomic(status_path, status)
+        print(f"{out}: {status['error_tail']}", file=sys.stderr)
+        return {**status, "skipped": False}
     status = {
         **asdict(cell),
         "state": "running",

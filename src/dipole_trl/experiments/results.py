@@ -89,18 +89,22 @@ def _version_field(task: str, level: str) -> str:
 
 def check_consistent(cells: Sequence[RunResults]) -> None:
     """Refuses cells of different ``benchmark_version`` (within a task and level: each has
-    its own version), ``preset`` or training setting (:data:`SETTING_FIELDS`, for the cells
-    whose file records it); names the field."""
+    its own version), ``preset``, training setting (:data:`SETTING_FIELDS`, for the cells
+    whose file records it) or the precision training ran at (``train.precision``); names
+    the field."""
     recorded = [  # per cell: the fields it records, and its file
         (
             {_version_field(c.task, c.level): c.benchmark_version, "preset": c.preset}
-            | {f"config.{k}": v for k, v in c.setting.items()},
+            | {f"config.{k}": v for k, v in c.setting.items()}
+            # "auto" precision is bf16 on some CPUs and fp32 on others: compare what ran
+            | ({} if c.precision is None else {"train.precision": c.precision}),
             c.path,
         )
         for c in cells
     ]
     versions = sorted({_version_field(c.task, c.level) for c in cells})
-    for name in (*versions, "preset", *(f"config.{n}" for n in SETTING_FIELDS)):
+    settings = (f"config.{n}" for n in SETTING_FIELDS)
+    for name in (*versions, "preset", *settings, "train.precision"):
         values: dict[str, tuple[Any, Path]] = {}  # JSON spelling (lists hash) -> (value, a file)
         for fields, path in recorded:
             if name in fields:

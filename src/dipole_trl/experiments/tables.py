@@ -39,8 +39,10 @@ the paper's average only beside its own tasks.
 
 Bad input: a file that is not valid JSON or breaks the schema is reported (stderr and
 the "skipped" list of the output) and skipped; the grid re-runs that cell. Cells of
-different ``benchmark_version`` (per task and level), ``preset`` or training setting
-(:data:`SETTING_FIELDS` of the file's ``config``, where it has one) are never mixed: the
+different ``benchmark_version`` (per task and level), ``preset``, training setting
+(:data:`SETTING_FIELDS` of the file's ``config``, where it has one) or precision training
+ran at (``train.precision``: ``--precision auto`` is bf16 on a CPU with AVX-512 BF16 or
+AMX and fp32 elsewhere) are never mixed: the
 command refuses, naming the field, its values and a file of each. Two files for the same cell are refused.
 """
 
