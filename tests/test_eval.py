@@ -349,10 +349,14 @@ def test_evaluation_actions_are_those_pinned_before_the_episode_executor():
     assert torch.allclose(chunks[0][0, 0], torch.tensor(first), atol=1e-4)
     sub_env_0 = torch.stack([c[0] for c in chunks]).double()
     sub_env_1 = torch.stack([c[1] for c in chunks[:3]]).double()
-    assert math.isclose(sub_env_0.sum().item(), -2.9858164275065064, abs_tol=1e-3)
-    assert math.isclose(sub_env_0.abs().sum().item(), 159.3428851654753, abs_tol=1e-3)
-    assert math.isclose(sub_env_1.sum().item(), 4.014774639625102, abs_tol=1e-3)
-    assert math.isclose(sub_env_1.abs().sum().item(), 80.05064091505483, abs_tol=1e-3)
+    # 100 DDPM steps carry float rounding into the chunks: on an AVX-512 CPU with one torch
+    # thread sub-env 0 sums to -2.9891 and 159.334 in absolute value (-2.9858 and 159.343
+    # with two threads there, and on AVX2), while a chunk of another episode or sub-env
+    # differs by units (the per-chunk sums span -4.7 to 4.9)
+    assert math.isclose(sub_env_0.sum().item(), -2.9858164275065064, abs_tol=0.05)
+    assert math.isclose(sub_env_0.abs().sum().item(), 159.3428851654753, abs_tol=0.05)
+    assert math.isclose(sub_env_1.sum().item(), 4.014774639625102, abs_tol=0.05)
+    assert math.isclose(sub_env_1.abs().sum().item(), 80.05064091505483, abs_tol=0.05)
 
 
 @pytest.mark.parametrize(
