@@ -324,8 +324,11 @@ def run_cell(
     recipe = None if recipe is None else Path(recipe)
     cmd = cell_command(cell, root, config, Path(data_dir), recipe, device)
     # The tables refuse cells of two precisions: refuse before training, not after it.
-    here = precision_here(cell, root, config, Path(data_dir), device)
-    other = other_precision(root, here)
+    try:
+        here = precision_here(cell, root, config, Path(data_dir), device)
+    except SystemExit:  # a --recipe's own flags, which the job's parser does not know
+        here = None
+    other = None if here is None else other_precision(root, here)
     if other is not None:
         status = {
             **asdict(cell),
