@@ -261,6 +261,8 @@ def test_a_cell_at_another_precision_than_the_finished_ones_is_not_run(
     cell, data = GridCell("dipole", "close_box", "L0", 42), out / "data"
     auto = "fp32" if autocast_dtype("auto", "cpu") is None else "bf16"
     assert precision_here(cell, out, GridConfig("smoke", ("--precision", "auto")), data) == auto
+    # a --recipe's own flag, which the job's parser does not know: no precision to guard
+    assert precision_here(cell, out, GridConfig("smoke", ("--recipe-only-flag",)), data) is None
 
 
 _SLOW_CELL = """

@@ -237,15 +237,20 @@ def cell_is_done(cell: GridCell, root: str | os.PathLike, preset: str) -> bool:
 
 def precision_here(
     cell: GridCell, root: Path, config: GridConfig, data_dir: Path, device: str | None = None
-) -> str:
+) -> str | None:
     """The precision ``cell`` would train at on this machine, ``"fp32"`` or ``"bf16"``:
     ``--precision auto`` (the ``quick`` preset's) is bf16 on a CPU with AVX-512 BF16 or AMX
-    and on a bf16 GPU, fp32 elsewhere."""
+    and on a bf16 GPU, fp32 elsewhere. ``None`` when the training job's parser refuses the
+    flags: a ``--recipe``'s own flags are the script's business."""
     from dipole_trl.runtime import resolve_device
     from dipole_trl.train import parse_config
     from dipole_trl.training import autocast_dtype
 
-    cfg = parse_config(cell_command(cell, root, config, data_dir, None, device)[3:])
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            cfg = parse_config(cell_command(cell, root, config, data_dir, None, device)[3:])
+    except SystemExit:
+        return None
     return "fp32" if autocast_dtype(cfg.precision, resolve_device(cfg.device)) is None else "bf16"
 
 
@@ -324,10 +329,7 @@ def run_cell(
     recipe = None if recipe is None else Path(recipe)
     cmd = cell_command(cell, root, config, Path(data_dir), recipe, device)
     # The tables refuse cells of two precisions: refuse before training, not after it.
-    try:
-        here = precision_here(cell, root, config, Path(data_dir), device)
-    except SystemExit:  # a --recipe's own flags, which the job's parser does not know
-        here = None
+    here = precision_here(cell, root, config, Path(data_dir), device)
     other = None if here is None else other_precision(root, here)
     if other is not None:
         status = {
