@@ -15,6 +15,10 @@ Usage::
     # evaluate the saved checkpoint on another split
     python recipes/evaluate_checkpoint.py runs/quick/checkpoint.pt --split ood
 
+    # your own demonstrations (imported by dipole_trl.data.import_lerobot / _robomimic /
+    # _zarr): sizes and camera from the data, held-out episodes validated offline
+    python recipes/offline_dipole.py --dataset datasets/mine --out runs/mine
+
 The flags are the job's (``--help`` lists them: ``--preset`` sets several at once, the
 others override it; every field of ``TrainConfig`` and of the policy's ``PolicyConfig``).
 This file is :func:`dipole_trl.train.train` without its operations: the same steps, the
@@ -44,6 +48,7 @@ from dipole_trl.train import (
     make_micro_loss,
     make_run_optimizer,
     make_run_policy,
+    make_validation,
     parse_config,
     save_run_checkpoint,
     start_run,
@@ -68,7 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
     np.random.seed(cfg.seed)
 
     # ------------------------------------------------------------------ demonstrations
-    # generated once by the task's scripted expert, reused by every later run
+    # --dataset DIR (an import of your own data), or the benchmark task's demonstrations,
+    # generated once by its scripted expert and reused by every later run
     data = demonstrations(cfg)
     # windows of (n_obs_steps observations, horizon actions), as the policy config says
     buffer, stats = make_demo_buffer(cfg, data, run)
@@ -87,6 +93,8 @@ def main(argv: list[str] | None = None) -> dict:
     torch.manual_seed(cfg.seed)  # the stream of noise, diffusion steps and dropout masks
     logger = make_logger(cfg.logger, run.out / "logs", name=run.out.name, online=cfg.wandb_online)
     guard = DivergenceGuard(cfg, run, data)  # a NaN loss stops the run before any save
+    # held-out denoising loss and action error (the held-out episodes; none: no figures)
+    validation = make_validation(cfg, data, policy_cfg, run, logger)
     policy.train()
     for step in trange(1, cfg.total_steps + 1, desc="train", dynamic_ncols=True):
         log_now = step == 1 or step % cfg.log_every == 0
@@ -107,6 +115,9 @@ def main(argv: list[str] | None = None) -> dict:
             logger.log_scalar("lr", scheduler.get_last_lr()[0], step)
             for part, value in grad_norms.items():
                 logger.log_scalar(f"grad_norm/{part}", value, step)
+        if validation.due(step):  # the EMA weights, in eval mode, off the training stream
+            guard.check(step)
+            validation(step, ema.module)
     guard.check(cfg.total_steps)
 
     # ------------------------------------------------------------------ save
@@ -130,6 +141,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     # ------------------------------------------------------------------ evaluation
     # the EMA weights, the masked-modality rows and the baselines, on the same episodes
+    # (a dataset of no simulator: the held-out figures only)
     return evaluate(
         cfg,
         run,
@@ -139,6 +151,7 @@ def main(argv: list[str] | None = None) -> dict:
         buffer=buffer,
         stats=stats,
         summary=summary,
+        validation=validation,
     )
 
 

@@ -44,14 +44,17 @@ FLOORS: dict[str, int] = {
     "executor": 4,
     "run_config": 4,
     "data": 4,
-    # the loss, checkpoints, the evaluation suite
+    # the loss, checkpoints, the evaluation suite, the run's data (benchmark or --dataset)
     "objectives": 5,
     "checkpoint": 5,
     "evaluation": 5,
-    # encoder pretraining, deployment, the questions asked of a trained policy
+    "run_data": 5,
+    # encoder pretraining, deployment, the questions asked of a trained policy, its
+    # held-out figures without a simulator
     "pretrain": 6,
     "deploy": 6,
     "diagnostics": 6,
+    "validation": 6,
     # the training job, then the experiment grid and tables that run and read it
     "train": 7,
     "experiments": 8,

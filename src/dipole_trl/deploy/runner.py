@@ -277,10 +277,11 @@ class PolicyRunner:
         """A runner for a training checkpoint (EMA weights by default).
 
         ``workspace`` and ``convention`` default (``"auto"``) to the training data's: the
-        dataset's ``metadata.json`` named by the checkpoint (``extra["dataset"]``, as the
-        recipe saves it) when it is still there, with an importer's ``hole_filling`` and
-        ``distortion``; else the benchmark task of the checkpoint's config. Other keyword
-        arguments go to the constructor.
+        camera the training job records in the checkpoint (``extra["camera"]``: the
+        dataset's workspace, convention and an importer's ``hole_filling`` and
+        ``distortion``), else the dataset's ``metadata.json`` named by the checkpoint
+        (``extra["dataset"]``) when it is still there, else the benchmark task of the
+        checkpoint's config. Other keyword arguments go to the constructor.
 
         Raises:
             dipole_trl.checkpoint.CheckpointError: a missing or corrupt checkpoint.
@@ -538,7 +539,10 @@ def _training_data_info(state: Mapping) -> dict[str, Any]:
     """Workspace and camera convention of a checkpoint's training data, where known."""
     from dipole_trl.data.metadata import METADATA_FILE, read_metadata
 
-    dataset = (state.get("extra") or {}).get("dataset")
+    extra = state.get("extra") or {}
+    if extra.get("camera"):  # recorded with the weights by the training job
+        return dict(extra["camera"])
+    dataset = extra.get("dataset")
     if dataset and (Path(dataset) / METADATA_FILE).is_file():
         info = read_metadata(dataset).get("info", {})
         keys = ("workspace", "convention", "hole_filling", "distortion")
