@@ -39,3 +39,44 @@ def test_the_readme_multistep_actor_wrapper_block_runs_as_printed():
     rollout = namespace["rollout"]
     assert rollout["action"].shape == (2, 8, 9)
     assert (rollout["action"][:, :4] == rollout["action_chunk"][:, 0]).all()
+
+
+def test_the_readme_own_data_commands_run_as_printed(tmp_path):
+    """Import -> train -> deploy on a LeRobot v2.1 RGB-D directory the test writes with
+    pyarrow and PyAV, running the three commands of "Train on your own data" verbatim."""
+    import json
+    import math
+    import os
+    import shlex
+    import subprocess
+    import sys
+
+    import pytest
+
+    for module in ("pyarrow", "av", "cv2"):
+        pytest.importorskip(module)
+    from _lerobot_v21 import write_lerobot_v21
+
+    section = re.search(r"## Train on your own data\n(.*?)\n## ", README, re.S).group(1)
+    commands = re.search(r"```bash\n(.*?)\n```", section, re.S).group(1).splitlines()
+    assert [c.split()[:3] for c in commands] == [
+        ["python", "-m", "dipole_trl.data.import_lerobot"],
+        ["python", "-m", "dipole_trl.train"],
+        ["python", "examples/own_robot.py"],
+    ]
+    write_lerobot_v21(tmp_path / "my_lerobot_dataset", size=96)
+    (tmp_path / "examples").symlink_to(Path(__file__).resolve().parents[1] / "examples")
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    outputs = []
+    for command in commands:
+        argv = shlex.split(command)
+        done = subprocess.run(
+            [sys.executable, *argv[1:]], cwd=tmp_path, env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, f"{command}\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+        outputs.append(done.stdout)
+    results = json.loads((tmp_path / "runs" / "mine" / "results.json").read_text())
+    assert results["rows"] == [] and results["validation"]["history"]
+    assert "no simulation evaluation" in outputs[1]
+    report = json.loads(outputs[2].strip().splitlines()[-1])
+    assert report["finite"] and report["steps"] > 0 and math.isfinite(report["action_mse"])

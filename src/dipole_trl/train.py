@@ -319,7 +319,7 @@ def start_run(cfg: TrainConfig, *, distributed: bool = True) -> Run:
         ValueError: a batch that the ranks x ``grad_accum`` do not divide.
     """
     cfg.check()  # a config built in Python gets the command line's checks
-    run_episodes(cfg)  # a --dataset that disagrees with the run, refused before any file
+    plan = run_episodes(cfg)  # a --dataset that disagrees with the run: refused before any file
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
     if world > 1 and not distributed:
         raise ConfigError(
@@ -342,7 +342,12 @@ def start_run(cfg: TrainConfig, *, distributed: bool = True) -> Run:
     amp_dtype = autocast_dtype(cfg.precision, device)
     memory_format = resolve_memory_format(cfg.memory_format, device)
     runtime = runtime_info(device, amp_dtype, memory_format, world)
-    record = {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict(), "runtime": runtime}
+    record = {
+        **dataclasses.asdict(cfg),
+        "policy": cfg.policy.to_dict(),
+        "runtime": runtime,
+        "episode_plan": plan.to_dict(),  # trained, held out, dropped (too short)
+    }
     run = Run(device, amp_dtype, memory_format, world, rank, Path(cfg.out), git_commit(), record)
     if run.is_main:
         print(json.dumps({"runtime": runtime}), flush=True)
@@ -579,7 +584,11 @@ def save_run_checkpoint(
         run_config=run.record,
         # the data's camera (crop box, conventions) travels with the weights: the runner
         # deploys with it even where the dataset is not (PolicyRunner.from_checkpoint)
-        extra={"commit": run.commit, "dataset": str(data), "camera": DatasetLayout.read(data).camera},
+        extra={
+            "commit": run.commit,
+            "dataset": str(Path(data).resolve()),
+            "camera": DatasetLayout.read(data).camera,
+        },
     )
     if run.is_main:
         save_checkpoint(path, state)

@@ -94,8 +94,9 @@ class DatasetLayout:
 
         Raises:
             FileNotFoundError: ``root`` holds no dataset.
-            ValueError: the metadata is damaged, holds no episode or no action, or an image
-                that is not square (each named, with the file).
+            ValueError: the metadata is damaged, holds no episode or no action, statistics
+                that are not finite, or an image that is not square (each named, with the
+                file).
         """
         root = Path(root)
         meta = read_metadata(root)
@@ -108,6 +109,13 @@ class DatasetLayout:
         action = norm.get(key_name(ACTION_KEY))
         if shape(ACTION_KEY) is None or action is None:
             raise ValueError(f"{where}: no {key_name(ACTION_KEY)!r} stored; every dataset needs one")
+        for name, entry in norm.items():  # a NaN or inf anywhere in the data shows here
+            values = np.asarray([*entry.get("min", []), *entry.get("max", [])], dtype=np.float64)
+            if not np.isfinite(values).all():
+                raise ValueError(
+                    f"{where}: normalizer[{name!r}] is not finite (min {entry.get('min')}, max "
+                    f"{entry.get('max')}): the data holds NaN or inf; expected finite statistics"
+                )
         rgb = shape(RGB_KEY)
         if rgb is not None and (len(rgb) != 3 or rgb[1] != rgb[2]):
             raise ValueError(
