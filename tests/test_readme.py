@@ -59,11 +59,12 @@ def test_the_readme_own_data_commands_run_as_printed(tmp_path):
 
     section = re.search(r"## Train on your own data\n(.*?)\n## ", README, re.S).group(1)
     commands = re.search(r"```bash\n(.*?)\n```", section, re.S).group(1).splitlines()
-    assert [c.split()[:3] for c in commands] == [
-        ["python", "-m", "dipole_trl.data.import_lerobot"],
-        ["python", "-m", "dipole_trl.train"],
+    assert [c.split()[:2] for c in commands] == [
+        ["python", "-m"],
+        ["python", "-m"],
         ["python", "examples/own_robot.py"],
     ]
+    assert [c.split()[2] for c in commands[:2]] == ["dipole_trl.data.import_lerobot", "dipole_trl.train"]
     write_lerobot_v21(tmp_path / "my_lerobot_dataset", size=96)
     (tmp_path / "examples").symlink_to(Path(__file__).resolve().parents[1] / "examples")
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}

@@ -144,6 +144,81 @@ def test_robomimic_valid_split_is_the_held_out_set(tmp_path):
     assert held_out["plan"]["train"] == [0, 1, 3, 4]
     # one model, no masking: the two figures only
     assert set(held_out["final"]) == {"step", "loss", "action_mse"}
+    # deploy: robomimic's camera (OpenCV axes), a raw RGB-D frame -> a finite 7-d action
+    runner = PolicyRunner.from_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    k, e = camera(S)
+    raw = {
+        "rgb": frames(1, S, 2)[0],
+        "depth": floor_depth(k, e, S),
+        "intrinsics": k,
+        "extrinsics": e,
+        "proprio": np.zeros(5, np.float32),  # eef_pos (3) + gripper_qpos (2)
+    }
+    actions = torch.stack([runner.act(raw) for _ in range(3)])
+    assert actions.shape == (3, 7) and torch.isfinite(actions).all()
+
+
+def _sim_zarr(path, *, action_dim=9, state_dim=9, lengths=(10, 11, 12)):
+    """A DP3-style zarr store (the zarr library's own writer) of close_box's sizes."""
+    zarr = pytest.importorskip("zarr")
+    total = sum(lengths)
+    rng = np.random.default_rng(0)
+    root = zarr.open_group(str(path), mode="w")
+    data, meta = root.create_group("data"), root.create_group("meta")
+    arrays = {
+        "img": rng.integers(0, 255, (total, S, S, 3), dtype=np.uint8),
+        "point_cloud": rng.uniform(-0.3, 0.3, (total, N, 3)).astype(np.float32),
+        "state": rng.normal(size=(total, state_dim)).astype(np.float32),
+        "action": rng.normal(size=(total, action_dim)).astype(np.float32),
+    }
+    for name, value in arrays.items():
+        data.create_array(name, data=value, chunks=(8, *value.shape[1:]))
+    meta.create_array("episode_ends", data=np.cumsum(lengths).astype(np.int64))
+    return path
+
+
+def test_an_import_for_a_simulator_is_evaluated_there(tmp_path, capsys):
+    """``--task`` on an importer marks the data as recorded in that task: its metadata says
+    so, and training evaluates there (rows, no "no simulation evaluation" message)."""
+    from dipole_trl.data.importers.zarr import main as import_zarr_main
+    from dipole_trl.envs.make import TASKS, task_class
+    from dipole_trl.run_data import simulator_of
+
+    assert import_zarr_main([str(_sim_zarr(tmp_path / "box.zarr")), str(tmp_path / "box"), "--task", "close_box", "--no-progress"]) == 0
+    info = read_metadata(tmp_path / "box")["info"]
+    assert (info["task"], info["level"], info["benchmark_version"]) == ("close_box", "L0", TASKS["close_box"].LEVEL_SINCE["L0"])
+    cfg = resolve_dataset(preset_config("smoke", dataset=str(tmp_path / "box"), val_episodes=1))
+    assert simulator_of(cfg) == {"task": "close_box", "level": "L0", "variant": None}
+    report = main(_smoke(tmp_path / "box", tmp_path / "run", "--model", "pc_dp3", "--val-episodes", "1"))
+    assert report["task"] == "close_box" and len(report["rows"]) > 0
+    assert all(r["trials"] > 0 for r in report["rows"]) and report["validation"]["history"]
+    assert "no simulation evaluation" not in capsys.readouterr().out
+    # the sizes are the task's (and the sims say what they are)
+    for task in ("close_box", "pick_soup"):
+        assert task_class(task).action_dim == 9 and task_class(task).proprio_dim == 9
+
+
+def test_an_import_that_does_not_fit_its_simulator_is_refused(tmp_path):
+    from dipole_trl.data.importers.episode import DatasetImportError
+    from dipole_trl.data.importers.zarr import import_zarr
+
+    # at import: robomimic's 7-d actions and 5-d proprio are not close_box's 9 / 9
+    src = _robomimic(tmp_path / "demo.hdf5")
+    with pytest.raises(DatasetImportError, match=r"--task close_box: the data's action has 7 dimensions, the task's 9"):
+        import_robomimic(src, tmp_path / "a", cameras=["agentview"], proprio=("robot0_eef_pos", "robot0_gripper_qpos"), task="close_box", progress=False)
+    with pytest.raises(DatasetImportError, match=r"unknown task 'close_the_box'"):
+        import_zarr(_sim_zarr(tmp_path / "b.zarr"), tmp_path / "b", task="close_the_box", progress=False)
+    with pytest.raises(DatasetImportError, match=r"unknown level 'L7'"):
+        import_zarr(_sim_zarr(tmp_path / "c.zarr"), tmp_path / "c", task="close_box", level="L7", progress=False)
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c"))  # refused before any file
+    # at training: metadata that claims a task the data does not fit (edited by hand)
+    import_zarr(_sim_zarr(tmp_path / "d.zarr", state_dim=5), tmp_path / "d", progress=False)
+    meta_path = tmp_path / "d" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    meta["info"].update(task="close_box", level="L0")
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(SystemExit, match=r"names the simulator task 'close_box', whose proprio has 9 dimensions, but the data's has 5"):
+        parse_config(_smoke(tmp_path / "d", tmp_path / "x"))
 
 
 def test_validation_draws_nothing_from_training_and_resumes_exactly(
@@ -202,7 +277,7 @@ def test_flags_that_contradict_the_data_are_refused_by_name(lerobot_dataset):
     cfg = parse_config(["--dataset", str(dst), "--out", "runs/x", "--val-episodes", "1"])
     assert (cfg.policy.image_size, cfg.policy.num_points, cfg.num_demos) == (S, N, 3)
     # a config built in Python must agree (or go through resolve_dataset)
-    with pytest.raises(ConfigError, match=r"--image-size: got 64, .* resolve_dataset"):
+    with pytest.raises(ConfigError, match=r"--image-size: got 64, .*resolve_dataset"):
         check_dataset(preset_config("quick", dataset=str(dst)))
 
 

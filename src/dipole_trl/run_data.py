@@ -80,6 +80,7 @@ def resolve_dataset(cfg: TrainConfig, explicit: Collection[str] = ()) -> TrainCo
             raise ConfigError(_contradiction(POLICY_FIELDS[name], getattr(cfg.policy, name), value, layout))
         policy_fields[name] = value
     run_fields: dict[str, Any] = {}
+    _check_suite(layout)
     suite = layout.suite or {}
     for name, flag in RUN_FIELDS.items():
         if name in explicit and suite and getattr(cfg, name) != suite.get(name):
@@ -115,6 +116,7 @@ def check_dataset(cfg: TrainConfig) -> tuple[DatasetLayout, EpisodePlan]:
                 _contradiction(POLICY_FIELDS[name], getattr(cfg.policy, name), value, layout)
                 + "; dipole_trl.run_data.resolve_dataset(cfg) takes the data's values"
             )
+    _check_suite(layout)
     if layout.suite:
         for name, flag in RUN_FIELDS.items():
             if getattr(cfg, name) != layout.suite.get(name):
@@ -161,6 +163,28 @@ def _plan(cfg: TrainConfig, layout: DatasetLayout, *, num_demos: int | None) -> 
         )
     except ValueError as err:
         raise ConfigError(str(err)) from None
+
+
+def _check_suite(layout: DatasetLayout) -> None:
+    """A dataset that names a simulator must fit it: the task exists, its action and
+    proprioception sizes are the data's (an import's ``--task`` checked this too)."""
+    if not layout.suite:
+        return
+    from dipole_trl.envs.make import task_class  # mujoco, only for a simulator's data
+
+    task = layout.suite["task"]
+    try:
+        cls = task_class(task)
+    except (ValueError, ImportError) as err:
+        raise ConfigError(f"--dataset {layout.root}: metadata.json info.task: {err}") from None
+    for name, got in (("action", layout.action_dim), ("proprio", layout.proprio_dim)):
+        want = getattr(cls, f"{name}_dim")
+        if got != want:
+            raise ConfigError(
+                f"--dataset {layout.root}: metadata.json names the simulator task {task!r}, "
+                f"whose {name} has {want} dimensions, but the data's has {got}; a dataset "
+                "evaluated in a simulator must be recorded in it"
+            )
 
 
 def _check_policy(cfg: TrainConfig, layout: DatasetLayout) -> None:

@@ -102,7 +102,11 @@ class OfflineValidation:
         if not episodes:
             raise ValueError("OfflineValidation: no held-out episode to validate on")
         self.episodes = list(episodes)
-        buffer = DemonstrationBuffer.for_policy(root, policy_cfg, episodes=self.episodes)
+        # a seeded sampler: an unseeded one draws its seed from the global torch RNG, which
+        # would shift the training stream of a resumed run (it builds this after restoring)
+        buffer = DemonstrationBuffer.for_policy(
+            root, policy_cfg, episodes=self.episodes, seed=int(seed)
+        )
         total = len(buffer.sampler)
         if total == 0:
             raise ValueError(

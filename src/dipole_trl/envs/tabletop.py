@@ -166,6 +166,8 @@ class TabletopSim(SimulatorBase):
     )
     PROPRIO_DOC = "ee position (3), ee quaternion wxyz (4), finger positions (2)"
     CAMERA_DOC = "one RGB-D camera; OpenGL axes; intrinsics and camera-to-world extrinsics per step"
+    #: sizes of the action and proprioception vectors (ACTION_DOC, PROPRIO_DOC)
+    action_dim = 9
     proprio_dim = 9
 
     def _check_variant(self, variant: str | None) -> str | None:

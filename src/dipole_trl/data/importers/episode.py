@@ -41,7 +41,14 @@ from dipole_trl.keys import (
 )
 from dipole_trl.transforms.real_camera import CameraPipeline, square_resize
 
-__all__ = ["DatasetImportError", "check_finite", "check_policy_inputs", "make_episode"]
+__all__ = [
+    "DatasetImportError",
+    "add_suite_arguments",
+    "check_finite",
+    "check_policy_inputs",
+    "make_episode",
+    "suite_metadata",
+]
 
 
 class DatasetImportError(ValueError):
@@ -196,3 +203,74 @@ def parse_workspace(text: str | None):
     if len(v) != 6:
         raise argparse.ArgumentTypeError(f"--workspace: got {text!r}, expected x0,y0,z0,x1,y1,z1")
     return (v[:3], v[3:])
+
+
+def suite_metadata(
+    task: str | None,
+    level: str = "L0",
+    *,
+    action_dim: int,
+    proprio_dim: int,
+    where: str,
+) -> dict:
+    """The metadata ``info`` that marks an import as recorded in a simulator of this library.
+
+    ``python -m dipole_trl.train --dataset DIR`` evaluates such a dataset in ``task`` at
+    ``level`` after training, as it does the benchmark's own; a dataset without it is
+    validated on held-out episodes only. The task must exist and its action and
+    proprioception sizes must be the data's.
+
+    Args:
+        task: a task of :func:`dipole_trl.envs.make_env` (``"close_box"``,
+            ``"metaworld/box-close"``), or ``None``: no simulator (returns ``{}``).
+        level: the level the data was recorded at.
+
+    Keyword Args:
+        action_dim, proprio_dim: the data's sizes.
+        where: the source, for the error message.
+
+    Raises:
+        DatasetImportError: an unknown task or level, or sizes that are not the task's
+            (both named).
+
+    Examples:
+        >>> suite_metadata("close_box", "L1", action_dim=9, proprio_dim=9, where="demo.hdf5")
+        {'task': 'close_box', 'level': 'L1', 'variant': None, 'benchmark_version': 3}
+        >>> suite_metadata(None, action_dim=7, proprio_dim=8, where="demo.hdf5")
+        {}
+    """
+    if not task:
+        return {}
+    from dipole_trl.envs.make import benchmark_version_of, task_class  # mujoco, only when asked
+    from dipole_trl.envs.randomization import check_level
+
+    try:
+        cls = task_class(task)
+        check_level(level)
+    except (ValueError, ImportError) as err:
+        raise DatasetImportError(f"{where}: --task {task} --level {level}: {err}") from None
+    for name, got in (("action", action_dim), ("proprio", proprio_dim)):
+        want = getattr(cls, f"{name}_dim")
+        if int(got) != want:
+            raise DatasetImportError(
+                f"{where}: --task {task}: the data's {name} has {got} dimensions, the task's "
+                f"{want} ({getattr(cls, f'{name.upper()}_DOC')}); import it without --task "
+                "(validation only) or name the task it was recorded in"
+            )
+    return {
+        "task": task,
+        "level": level,
+        "variant": None,
+        "benchmark_version": benchmark_version_of(task, level),
+    }
+
+
+def add_suite_arguments(parser: argparse.ArgumentParser) -> None:
+    """The importers' ``--task`` / ``--level`` flags (:func:`suite_metadata`)."""
+    parser.add_argument(
+        "--task",
+        default=None,
+        help="the simulator task the data was recorded in (close_box, metaworld/box-close, ...): "
+        "training then evaluates there; default: none, validation on held-out episodes only",
+    )
+    parser.add_argument("--level", default="L0", help="the task's level (with --task)")

@@ -50,11 +50,13 @@ from tqdm.auto import tqdm
 
 from dipole_trl.data.importers.episode import (
     DatasetImportError,
+    add_suite_arguments,
     check_finite,
     make_episode,
     parse_workspace,
     read_camera_info,
     source_path,
+    suite_metadata,
 )
 from dipole_trl.data.writer import DemonstrationWriter
 from dipole_trl.transforms.real_camera import CameraPipeline, HoleFilling, decode_image
@@ -357,6 +359,8 @@ def import_lerobot(
     depth_scale: float = 0.001,
     hole_filling: HoleFilling = "none",
     episodes: Sequence[int] | None = None,
+    task: str | None = None,
+    level: str = "L0",
     seed: int = 42,
     progress: bool = True,
 ) -> int:
@@ -378,6 +382,9 @@ def import_lerobot(
         depth_scale: metres per unit of a depth video (0.001: 16-bit millimetres).
         hole_filling: :func:`~dipole_trl.transforms.fill_depth_holes` method for real depth.
         episodes: LeRobot episode indices to import (default: all).
+        task, level: the simulator task the data was recorded in, if any
+            (:func:`~dipole_trl.data.importers.episode.suite_metadata`): training then
+            evaluates there.
         seed: seeds the point sampler (episode ``e`` of ``dst`` uses ``seed + e``).
         progress: a tqdm bar.
 
@@ -465,6 +472,13 @@ def import_lerobot(
             if depth_features
             else f"none: no depth feature mapped in {root} (RGB-only import)"
         ),
+        **suite_metadata(
+            task,
+            level,
+            action_dim=first["action"].shape[1],
+            proprio_dim=sum(p.shape[1] for p in first["proprio"]),
+            where=str(root),
+        ),
     }
     pipeline = CameraPipeline(
         size,
@@ -538,6 +552,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument("--no-progress", action="store_true")
+    add_suite_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
@@ -553,6 +568,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             depth_scale=args.depth_scale,
             hole_filling=args.hole_filling,
             episodes=[int(e) for e in args.episodes.split(",") if e] or None,
+            task=args.task,
+            level=args.level,
             seed=args.seed,
             progress=not args.no_progress,
         )

@@ -41,11 +41,13 @@ from tqdm.auto import tqdm
 
 from dipole_trl.data.importers.episode import (
     DatasetImportError,
+    add_suite_arguments,
     check_finite,
     make_episode,
     parse_workspace,
     read_camera_info,
     source_path,
+    suite_metadata,
 )
 from dipole_trl.data.writer import DemonstrationWriter
 from dipole_trl.transforms.real_camera import CameraPipeline, HoleFilling
@@ -188,6 +190,8 @@ def import_robomimic(
     depth_scale: float = 1.0,
     hole_filling: HoleFilling = "none",
     filter_key: str | None = None,
+    task: str | None = None,
+    level: str = "L0",
     seed: int = 42,
     progress: bool = True,
 ) -> int:
@@ -214,6 +218,9 @@ def import_robomimic(
         depth_scale: metres per stored depth unit.
         hole_filling: :func:`~dipole_trl.transforms.fill_depth_holes` method.
         filter_key: import only the demos of ``mask/<filter_key>``.
+        task, level: the simulator task the data was recorded in, if any
+            (:func:`~dipole_trl.data.importers.episode.suite_metadata`): training then
+            evaluates there.
         seed: seeds the point sampler (episode ``e`` uses ``seed + e``).
         progress: a tqdm bar over demos.
 
@@ -281,6 +288,18 @@ def import_robomimic(
                 else f"none: {src} has no {cameras[0]}_depth / camera_info (RGB-only import)"
             ),
         }
+        demo0 = f["data"][names[0]]
+        info.update(
+            suite_metadata(
+                task,
+                level,
+                action_dim=demo0["actions"].shape[1],
+                proprio_dim=sum(
+                    int(np.prod(demo0["obs"][k].shape[1:])) for k in proprio
+                ),
+                where=str(src),
+            )
+        )
         try:
             env_args = json.loads(f["data"].attrs.get("env_args", "{}"))
             info["env_name"] = env_args.get("env_name")
@@ -368,6 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--filter", default=None, help="import only the demos of mask/<filter>")
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument("--no-progress", action="store_true")
+    add_suite_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
@@ -385,6 +405,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             depth_scale=args.depth_scale,
             hole_filling=args.hole_filling,
             filter_key=args.filter,
+            task=args.task,
+            level=args.level,
             seed=args.seed,
             progress=not args.no_progress,
         )

@@ -32,6 +32,11 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 from tqdm.auto import tqdm
 
+from dipole_trl.data.importers.episode import (
+    DatasetImportError,
+    add_suite_arguments,
+    suite_metadata,
+)
 from dipole_trl.data.writer import DemonstrationWriter
 from dipole_trl.keys import (
     ACTION_KEY,
@@ -170,6 +175,8 @@ def import_zarr(
     arrays: Mapping[str, NestedKey] = DEFAULT_ARRAYS,
     require: Sequence[str] = ("action", "state"),
     metadata: Mapping | None = None,
+    task: str | None = None,
+    level: str = "L0",
     progress: bool = True,
 ) -> int:
     """Imports a Diffusion Policy / DP3 zarr store into the dataset directory ``dst``.
@@ -185,6 +192,9 @@ def import_zarr(
         require: arrays that must exist (at least one of img / depth / point_cloud
             always must).
         metadata: extra ``info`` for the dataset's metadata.
+        task, level: the simulator task the data was recorded in, if any
+            (:func:`~dipole_trl.data.importers.episode.suite_metadata`): training then
+            evaluates there.
         progress: show a tqdm progress bar over episodes.
 
     Returns:
@@ -207,6 +217,15 @@ def import_zarr(
         "source_format": "zarr (Diffusion Policy / DP3 ReplayBuffer)",
     }
     info.update(metadata or {})
+    info.update(
+        suite_metadata(
+            task,
+            level,
+            action_dim=_width(data, "action"),
+            proprio_dim=_width(data, "state"),
+            where=str(src),
+        )
+    )
     with DemonstrationWriter(dst, metadata=info, capacity=int(ends[-1])) as writer:
         first = writer.num_episodes
         if first:
@@ -228,6 +247,10 @@ def import_zarr(
         return writer.num_episodes
 
 
+def _width(data, name: str) -> int:
+    return int(np.prod(data[name].shape[1:])) if name in data else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m dipole_trl.data.import_zarr SRC DST [--require img,state,action] [--no-progress]``."""
     parser = argparse.ArgumentParser(
@@ -240,6 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--require", default="action,state", help="comma-separated data/ arrays that must exist"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_suite_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
@@ -247,9 +271,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.src,
             args.dst,
             require=[r for r in args.require.split(",") if r],
+            task=args.task,
+            level=args.level,
             progress=not args.no_progress,
         )
-    except (ZarrImportError, FileNotFoundError) as err:
+    except (ZarrImportError, DatasetImportError, FileNotFoundError) as err:
         parser.exit(2, f"error: {err}\n")
     logger.info("%s: %d episodes", args.dst, n)
     return 0

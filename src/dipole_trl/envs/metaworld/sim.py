@@ -101,6 +101,8 @@ class MetaWorldSim(SimulatorBase):
         "MetaWorld corner2 at DP3's position, turned 180 degrees about its axis; OpenGL axes; "
         "intrinsics and camera-to-world extrinsics per step"
     )
+    #: sizes of the action and proprioception vectors (ACTION_DOC, PROPRIO_DOC)
+    action_dim = 4
     proprio_dim = 9
 
     def _check_variant(self, variant: str | None) -> None:
