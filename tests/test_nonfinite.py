@@ -32,7 +32,9 @@ def test_nan_in_mujoco_used_to_look_solved():
     import mujoco
 
     mujoco.mj_step(sim.model, sim.data, nstep=sim.SUBSTEPS)
-    assert sim.data.warning[mujoco.mjtWarning.mjWARN_BADQPOS].number > 0
+    # MuJoCo warns and resets (MuJoCo 4 names the bad qpos, 3.17 the bad qacc it leads to)
+    bad = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQACC)
+    assert any(sim.data.warning[w].number > 0 for w in bad)
     assert sim._is_success()  # the reset pose: a closed lid, with nothing done
 
 

@@ -4,10 +4,11 @@ A *simulator core* is a MuJoCo task with no TorchRL or Gymnasium in it: it lays 
 episode from one integer seed, applies actions, says whether the task is solved, renders
 its camera and knows its scripted expert. The adapters (:mod:`dipole_trl.envs.torchrl_env`,
 :mod:`dipole_trl.envs.gym`) turn any core into an environment through one
-:class:`~dipole_trl.envs.observation.ObservationBuilder`. Two suites implement it: the
-tabletop tasks (:class:`~dipole_trl.envs.tabletop.TabletopSim`) and MetaWorld
-(:class:`~dipole_trl.envs.metaworld.MetaWorldSim`), both on :class:`SimulatorBase`, which
-holds their shared constructor (level, split, variant, image size, render, expert).
+:class:`~dipole_trl.envs.observation.ObservationBuilder`. Three suites implement it:
+the tabletop tasks (:class:`~dipole_trl.envs.tabletop.TabletopSim`), MetaWorld
+(:class:`~dipole_trl.envs.metaworld.MetaWorldSim`) and LIBERO
+(:class:`~dipole_trl.envs.libero.LiberoSim`), all on :class:`SimulatorBase`, which holds
+their shared constructor (level, split, variant, image size, render, expert).
 
 What a core provides (``Da`` action size, ``Dp`` proprio size, ``H x W`` image)::
 
@@ -15,7 +16,10 @@ What a core provides (``Da`` action size, ``Dp`` proprio size, ``H x W`` image):
     action_low, action_high          float32 [Da]; actions are clipped to them
     proprio_dim, max_steps           Dp; control steps before the time limit
     workspace                        ((x0, y0, z0), (x1, y1, z1)) world-frame point crop
-    reset(episode_seed) -> None      lays out the episode of that seed
+    reset(episode_seed, episode=None) lays out the episode of that seed; ``episode`` is
+                                     its (stream seed, index) when the adapter knows
+                                     them (LIBERO plays its official init states on
+                                     the evaluation streams; the others ignore it)
     step(action) -> bool             one control step; True while the task is solved
     observe() -> dict of numpy       rgb uint8 [H, W, 3], depth float32 [H, W] (metres
                                      along the optical axis), intrinsics [3, 3],
@@ -44,6 +48,7 @@ import numpy as np
 from dipole_trl.envs.randomization import check_level, check_split
 
 __all__ = [
+    "EVAL_STREAM_OFFSET",
     "Simulator",
     "SimulatorBase",
     "EpisodeStream",
@@ -51,6 +56,13 @@ __all__ = [
     "check_finite_action",
     "episode_seed_of",
 ]
+
+
+#: Evaluation streams start here: a run seeded with ``s`` (``0 <= s < 2**31``) trains on
+#: stream ``s`` and is evaluated on stream ``EVAL_STREAM_OFFSET + s``
+#: (:mod:`dipole_trl.evaluation.suite` states the rule). A suite with fixed evaluation
+#: episodes (LIBERO's official init states) recognises an evaluation stream by it.
+EVAL_STREAM_OFFSET = 2**31
 
 
 class NonFiniteActionError(ValueError):
@@ -100,7 +112,7 @@ class Simulator(Protocol):
     max_steps: int
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]]
 
-    def reset(self, episode_seed: int) -> None: ...
+    def reset(self, episode_seed: int, episode: tuple[int, int] | None = None) -> None: ...
 
     def step(self, action: np.ndarray) -> bool: ...
 

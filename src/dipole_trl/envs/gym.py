@@ -96,7 +96,7 @@ class SimGymEnv(gymnasium.Env):
             self.stream.restart(seed)
             self._points = self.builder.point_cloud(seed=seed)
         index, episode_seed = self.stream.next()
-        self.sim.reset(episode_seed)
+        self.sim.reset(episode_seed, episode=(self.stream.seed, index))
         self._steps = 0
         return self._obs(), {"success": False, "episode_seed": episode_seed, "episode_index": index}
 

@@ -2,7 +2,9 @@
 
 Task names: the tabletop tasks of :data:`TASKS` (``"close_box"``, ...) and the MetaWorld
 tasks as ``"metaworld/<name>"`` (``"metaworld/box-close"``; needs the ``metaworld``
-extra, see :mod:`dipole_trl.envs.metaworld`).
+extra, see :mod:`dipole_trl.envs.metaworld`) and the LIBERO tasks as
+``"libero/<suite>/<task>"`` or by the paper's short names (``"libero/alphabet_soup"``;
+needs the ``libero`` extra, see :mod:`dipole_trl.envs.libero`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from dipole_trl.envs.torchrl_env import SimEnv
 
 __all__ = [
     "TASKS",
+    "LIBERO_PREFIX",
     "METAWORLD_PREFIX",
     "benchmark_version_of",
     "make_env",
@@ -35,6 +38,8 @@ TASKS: dict[str, type[TabletopSim]] = {
 }
 #: Prefix of the MetaWorld task names (``"metaworld/box-close"``).
 METAWORLD_PREFIX = "metaworld/"
+#: Prefix of the LIBERO task names (``"libero/libero_object/0"``, ``"libero/butter"``).
+LIBERO_PREFIX = "libero/"
 
 
 def task_class(task: str) -> type:
@@ -43,10 +48,15 @@ def task_class(task: str) -> type:
         from dipole_trl.envs.metaworld import metaworld_task_class
 
         return metaworld_task_class(task)
+    if task.startswith(LIBERO_PREFIX):
+        from dipole_trl.envs.libero import libero_task_class
+
+        return libero_task_class(task)
     if task not in TASKS:
         raise ValueError(
-            f"unknown task {task!r}; valid tasks are {sorted(TASKS)} and "
-            f"'{METAWORLD_PREFIX}<name>' (dipole_trl.envs.metaworld.METAWORLD_TASKS)"
+            f"unknown task {task!r}; valid tasks are {sorted(TASKS)}, "
+            f"'{METAWORLD_PREFIX}<name>' (dipole_trl.envs.metaworld.metaworld_task_names()) "
+            f"and '{LIBERO_PREFIX}<suite>/<task>' (dipole_trl.envs.libero.libero_task_names())"
         )
     return TASKS[task]
 
@@ -71,6 +81,10 @@ def benchmark_version_of(task: str, level: str | None = None) -> int | None:
         from dipole_trl.envs.metaworld.sim import MetaWorldSim
 
         return MetaWorldSim.BENCHMARK_VERSION
+    if task.startswith(LIBERO_PREFIX):
+        from dipole_trl.envs.libero.sim import LiberoSim
+
+        return LiberoSim.BENCHMARK_VERSION
     cls = TASKS.get(task)
     if cls is None:
         return None

@@ -373,7 +373,7 @@ class TabletopSim(SimulatorBase):
             self.data.qpos[adr] = FINGER_MAX
         self.data.ctrl[:] = FINGER_MAX
 
-    def reset(self, episode_seed: int) -> None:
+    def reset(self, episode_seed: int, episode: tuple[int, int] | None = None) -> None:
         """Lays out the episode of ``episode_seed``; retries interpenetrating layouts.
 
         Raises:

@@ -116,12 +116,14 @@ class SimEnv(EnvBase):
     def reset_state(self, episode_seed: int | None = None) -> None:
         """Starts the next episode of the stream (or the one of ``episode_seed``, index -1)
         in the physics, without an observation."""
+        episode = None
         if episode_seed is None:
             self.episode_index, episode_seed = self.stream.next()
+            episode = (self.stream.seed, self.episode_index)
         else:
             self.episode_index = -1
         self.episode_seed = int(episode_seed)
-        self.sim.reset(self.episode_seed)
+        self.sim.reset(self.episode_seed, episode=episode)
         self._steps, self._succeeded, self._diverged = 0, False, False
 
     def step_state(self, action) -> tuple[bool, bool]:

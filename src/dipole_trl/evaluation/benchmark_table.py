@@ -32,7 +32,7 @@ import torch
 from tqdm import tqdm
 
 from dipole_trl.envs.core import episode_seed_of
-from dipole_trl.envs.make import TASKS, make_base_env
+from dipole_trl.envs.make import TASKS, make_base_env, task_class
 from dipole_trl.envs.randomization import LEVELS, SPLITS
 from dipole_trl.envs.tabletop import TASK_VARIANTS, VARIANTS
 from dipole_trl.evaluation.blind import mean_action_sequence
@@ -76,7 +76,7 @@ def table_rows(task: str, level: str, episodes: int, *, seed: int = 42, variants
         demonstrations=mean_action_sequence(demos),
         progress=False,
     )
-    layouts = [v for v in variants if v in getattr(TASKS[task], "LAYOUT_VARIANTS", ())]
+    layouts = [v for v in variants if v in getattr(task_class(task), "LAYOUT_VARIANTS", ())]
     variant_cases = [EvalCase(task, "L0", "iid", v, trials=episodes) for v in variants if v not in layouts]
     rows += run_suite(None, variant_cases, seed=seed, baselines=["expert"], progress=False)
     for v in layouts:  # a layout one trains on: expert and blind rows, both splits
@@ -163,14 +163,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     args = parser.parse_args(argv)
     for task in args.tasks:
-        if task not in TASKS:
-            parser.error(f"unknown task {task!r}; valid tasks are {sorted(TASKS)}")
+        try:
+            task_class(task)
+        except (ValueError, ImportError) as err:
+            parser.error(f"--tasks: {err}")
     start = time.time()
     jobs = []
     for t in args.tasks:
         variants = (
             ()
-            if args.no_variants
+            if args.no_variants or t not in TASKS  # zero-shot variants: the tabletop's
             else tuple(
                 v
                 for v in VARIANTS

@@ -40,6 +40,7 @@ from torchrl.envs import (
 )
 
 from dipole_trl.envs import make_base_env, make_env
+from dipole_trl.envs.core import EVAL_STREAM_OFFSET
 from dipole_trl.keys import (
     OBS_KEY,
     POINT_CLOUD_KEY,
@@ -58,10 +59,6 @@ __all__ = [
     "make_policy_env",
 ]
 
-#: Evaluation streams start here: a run seeded with ``s`` (``0 <= s < 2**31``) trains on
-#: stream ``s`` and is evaluated on stream ``EVAL_STREAM_OFFSET + s``
-#: (:mod:`dipole_trl.evaluation.suite` states the rule).
-EVAL_STREAM_OFFSET = 2**31
 #: The default evaluation stream: that of the default seed 42.
 EVAL_SEED = EVAL_STREAM_OFFSET + 42
 #: Observations stacked by default (those present in the env are kept).

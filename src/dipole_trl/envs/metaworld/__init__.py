@@ -7,7 +7,7 @@ without it, asking for a MetaWorld task raises an ``ImportError`` naming the ext
 
 * :class:`~dipole_trl.envs.metaworld.sim.MetaWorldSim` -- the simulator core;
 * :mod:`~dipole_trl.envs.metaworld.levels` -- L0-L2 and their IID / OOD pools;
-* :mod:`~dipole_trl.envs.metaworld.compat` -- the import gate and the MuJoCo 4 fix.
+* :mod:`~dipole_trl.envs.metaworld.compat` -- the import gate and the weld fix.
 
 ``docs/metaworld.md`` has the design choices, the dependency note and the expert table.
 """

@@ -1,12 +1,12 @@
-"""The ``metaworld`` package, imported once, with the one fix it needs on MuJoCo 4.
+"""The ``metaworld`` package, imported once, with the one fix it needs on today's MuJoCo.
 
 ``metaworld`` is an optional dependency: ``pip install -e ".[metaworld]"`` installs
-``metaworld==3.0.0``, the newest release that allows the project's ``mujoco`` 4.0.1
-(3.1.1 pins ``mujoco==3.3.0``; see ``docs/metaworld.md``). On MuJoCo 4 both releases
-fail in ``SawyerMocapBase.reset_mocap_welds``: MuJoCo 4 stores 12 numbers per weld
-(``eq_data[i]``) where MuJoCo 3 stored 11, and MetaWorld writes 11. The first 11 keep
-their meaning (anchor, relative pose, torque scale), so :func:`_reset_mocap_welds` writes
-exactly those; on MuJoCo 3 it does what MetaWorld's own method does.
+``metaworld==3.0.0``, the newest release that allows the project's ``mujoco`` (3.1.1 pins
+``mujoco==3.3.0``; see ``docs/metaworld.md``). On a MuJoCo whose welds hold 12 numbers
+(3.17, 4.x: ``eq_data[i]``) where older releases stored 11, both releases fail in
+``SawyerMocapBase.reset_mocap_welds``, which writes 11. The first 11 keep their meaning
+(anchor, relative pose, torque scale), so :func:`_reset_mocap_welds` writes exactly those;
+on an 11-number MuJoCo it does what MetaWorld's own method does.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ _patched = False
 
 
 def _reset_mocap_welds(self) -> None:
-    """MetaWorld's ``reset_mocap_welds`` writing the 11 fields both MuJoCo 3 and 4 have."""
+    """MetaWorld's ``reset_mocap_welds`` writing the 11 fields every MuJoCo release has."""
     if self.model.nmocap > 0 and self.model.eq_data is not None:
         for i in range(self.model.eq_data.shape[0]):
             if self.model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD:
@@ -34,7 +34,7 @@ def _reset_mocap_welds(self) -> None:
 
 
 def require_metaworld():
-    """Imports ``metaworld`` (patched for MuJoCo 4) or raises an ``ImportError`` naming the extra."""
+    """Imports ``metaworld`` (patched for 12-number welds) or raises an ``ImportError`` naming the extra."""
     global _patched
     try:
         import metaworld

@@ -232,7 +232,7 @@ class MetaWorldSim(SimulatorBase):
         return vec
 
     # ------------------------------------------------------------------ protocol
-    def reset(self, episode_seed: int) -> None:
+    def reset(self, episode_seed: int, episode: tuple[int, int] | None = None) -> None:
         """Lays out the episode of ``episode_seed`` (materials, camera, placement)."""
         self.episode_seed = int(episode_seed)
         rng = np.random.default_rng(self.episode_seed)
