@@ -5,7 +5,7 @@ Usage::
     python bench/bench_libero_eval.py                 # 8 trials of libero/alphabet_soup L0 IID
     python bench/bench_libero_eval.py --trials 4      # quicker
 
-An untrained quick-preset policy (64 px, 256 points; DDIM-10, so that the envs' physics,
+An untrained quick-preset DIPOLE (64 px, 256 points; DDIM-10, so that the envs' physics,
 not the network, is what is timed) plays the row, which it fails: every episode runs to
 LIBERO-Object's 280-step limit. Each mode plays the same episodes (the official init
 states 0 .. trials - 1):
@@ -63,13 +63,13 @@ def main() -> None:
     torch.set_num_threads(1)
     physics, rendered = step_cost(args.task)
     torch.manual_seed(0)
-    policy = make_policy("pc_dp3", action_dim=7, proprio_dim=9, **preset_policy_fields("quick"))
+    policy = make_policy("dipole", action_dim=7, proprio_dim=9, **preset_policy_fields("quick"))
     policy.set_sampler("ddim", 10)
     policy.eval()
     print(
         f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} torch thread; {args.task} L0 IID, {args.trials} trials, "
-        f"{args.envs} envs, untrained pc_dp3 (quick preset, DDIM-10)\n"
+        f"{args.envs} envs, untrained dipole (quick preset, DDIM-10)\n"
     )
     print(f"one env step: {physics * 1e3:.1f} ms physics, {rendered * 1e3:.1f} ms with the 64 px RGB-D render\n")
     print("| mode | seconds | s / episode | successes |")

@@ -178,7 +178,7 @@ def test_points_lie_on_the_surfaces_a_ray_cast_meets_and_the_floor_at_z_zero(off
     m = sim.model
     eye = td[EXTRINSICS_KEY][:3, 3].numpy().astype(np.float64)
     points = td[POINT_CLOUD_KEY].numpy().astype(np.float64)
-    groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)
+    groups = np.array([0, 1, 1, 0, 0, 0], np.uint8)  # what the camera draws (VISUAL_GROUPS)
     geom = np.zeros(1, np.int32)
     dist, body = np.empty(len(points)), np.empty(len(points), int)
     for i, p in enumerate(points):

@@ -30,7 +30,7 @@ from dipole_trl.keys import EXTRINSICS_KEY, POINT_CLOUD_KEY
 
 __all__ = ["count_view", "main"]
 
-_GROUPS = np.array([1, 1, 1, 0, 0, 0], np.uint8)  # the geom groups the renderer draws
+_GROUPS = np.array([0, 1, 1, 0, 0, 0], np.uint8)  # the geom groups the camera draws
 
 
 def _root_bodies(model: mujoco.MjModel, root: int) -> set[int]:

@@ -59,6 +59,8 @@ class RgbdCamera:
         shadows: render shadows (MetaWorld's 4096 px shadow maps cost ~100 ms a frame on
             software EGL: its core turns them off).
         reflections: render reflections.
+        geom_groups: the geom groups drawn (default MuJoCo's: 0, 1 and 2); robosuite
+            scenes keep their collision geoms in group 0 and draw groups 1 and 2 only.
 
     Raises:
         ValueError: the camera is unknown or the image is larger than the offscreen buffer.
@@ -73,6 +75,7 @@ class RgbdCamera:
         *,
         shadows: bool = True,
         reflections: bool = True,
+        geom_groups: tuple[int, ...] | None = None,
     ) -> None:
         self.camera_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if self.camera_id < 0:
@@ -92,6 +95,8 @@ class RgbdCamera:
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
         self._option = mujoco.MjvOption()
+        if geom_groups is not None:
+            self._option.geomgroup[:] = [int(g in geom_groups) for g in range(len(self._option.geomgroup))]
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._cam.fixedcamid = self.camera_id

@@ -14,7 +14,9 @@ and level (episodes of the demonstration stream ``--seed``, padded with their la
 action to the longest one). A task where blind replay succeeds does not measure
 perception. A second table runs the expert on the zero-shot variants at L0. ``--out``
 rewrites the part of the file between the ``<!-- benchmark:begin -->`` /
-``<!-- benchmark:end -->`` markers.
+``<!-- benchmark:end -->`` markers. ``--rows-dir DIR`` keeps each task and level's rows
+in ``DIR/<task>__<level>.json`` as it finishes (atomically) and reuses the stored ones,
+so that an interrupted table resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dipole_trl.atomic import write_json_atomic
 from dipole_trl.envs.core import episode_seed_of
 from dipole_trl.envs.make import TASKS, make_base_env, task_class
 from dipole_trl.envs.randomization import LEVELS, SPLITS
@@ -93,9 +96,31 @@ def table_rows(task: str, level: str, episodes: int, *, seed: int = 42, variants
 
 
 def _job(args: tuple) -> list[dict]:
-    task, level, episodes, seed, variants = args
+    task, level, episodes, seed, variants, rows_dir = args
+    stored = _stored(rows_dir, task, level, episodes, seed)
+    if stored is not None:
+        return stored
     torch.set_num_threads(1)
-    return table_rows(task, level, episodes, seed=seed, variants=variants)
+    rows = table_rows(task, level, episodes, seed=seed, variants=variants)
+    if rows_dir:
+        path = os.path.join(rows_dir, f"{task.replace('/', '_')}__{level}.json")
+        write_json_atomic(path, {"episodes": episodes, "seed": seed, "rows": rows})
+    return rows
+
+
+def _stored(rows_dir: str | None, task: str, level: str, episodes: int, seed: int):
+    """The rows ``--rows-dir`` holds for this task and level (``None``: none, or other
+    episodes or seed)."""
+    if not rows_dir:
+        return None
+    path = os.path.join(rows_dir, f"{task.replace('/', '_')}__{level}.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        stored = json.load(f)
+    if (stored["episodes"], stored["seed"]) != (episodes, seed):
+        return None
+    return stored["rows"]
 
 
 def _markdown(rows: list[dict], n: int, command: str, seconds: float) -> str:
@@ -161,6 +186,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument(
         "--out", default=None, help="markdown file whose benchmark section is rewritten"
     )
+    parser.add_argument(
+        "--rows-dir", default=None, help="keep (and reuse) each task and level's rows here"
+    )
     args = parser.parse_args(argv)
     for task in args.tasks:
         try:
@@ -181,7 +209,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
             )
         )
         for i, lv in enumerate(args.levels):
-            jobs.append((t, lv, args.episodes, args.seed, variants if i == 0 else ()))
+            jobs.append(
+                (t, lv, args.episodes, args.seed, variants if i == 0 else (), args.rows_dir)
+            )
+    jobs.sort(key=lambda j: args.levels.index(j[1]))  # every task's L0 first, then L1, ...
+    if args.rows_dir:
+        os.makedirs(args.rows_dir, exist_ok=True)
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
             parts = list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="tasks x levels"))

@@ -17,7 +17,9 @@ success predicate of the task's goal) and adds what the other suites have:
 * **camera and rendering**: LIBERO's ``agentview`` camera, rendered by our
   :class:`~dipole_trl.envs.camera.RgbdCamera` (RGB and metric depth from one pass, the
   same intrinsics / extrinsics conventions as the other suites) with shadows,
-  reflections and multisampling off; robosuite renders nothing;
+  reflections and multisampling off and the collision geoms hidden, as robosuite draws
+  them; robosuite renders nothing. The scene's meshes hold about a million vertices, so a
+  frame costs ~50 ms on a software renderer at any image size;
 * **levels** (:mod:`dipole_trl.envs.libero.levels`).
 
 Action (7, in [-1, 1]): robosuite's ``OSC_POSE`` delta command: end-effector position
@@ -81,6 +83,8 @@ _INSTABILITY_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADCTRL,
 )
 _HOLD_STILL = np.array([0.0] * 6 + [-1.0])
+#: The geom groups robosuite draws: its collision geoms are group 0, hidden.
+VISUAL_GROUPS = (1, 2)
 # clearances (metres, planar) of an OOD target from the other objects and the basket
 _CLEAR_OBJECT, _CLEAR_CONTAINER = 0.07, 0.12
 
@@ -194,7 +198,13 @@ class LiberoSim(SimulatorBase):
             m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), self.image_size)
             m.vis.global_.offheight = max(int(m.vis.global_.offheight), self.image_size)
             self.camera = RgbdCamera(
-                m, self.CAMERA, self.image_size, self.image_size, shadows=False, reflections=False
+                m,
+                self.CAMERA,
+                self.image_size,
+                self.image_size,
+                shadows=False,
+                reflections=False,
+                geom_groups=VISUAL_GROUPS,
             )
         self._expert = None
         if self.expert:
