@@ -217,6 +217,25 @@ def test_points_lie_on_the_surfaces_a_ray_cast_meets_and_the_floor_at_z_zero(off
     env.close()
 
 
+# ---------------------------------------------------------------------- evaluation loops
+@pytest.mark.parametrize("loop", ["lockstep", "collector"])
+def test_both_evaluation_loops_play_the_official_states(loop):
+    """The lockstep evaluation and TorchRL's Collector path, on two official init states."""
+    from dipole_trl import make_policy
+    from dipole_trl.evaluation import evaluate
+
+    torch.manual_seed(0)
+    policy = make_policy(
+        "dipole", action_dim=7, proprio_dim=9, image_size=32, num_points=64,
+        down_dims=(16, 32, 64), num_inference_steps=2, n_obs_steps=2, horizon=8, n_action_steps=4,
+    )  # fmt: skip
+    result = evaluate(
+        policy.eval(), task=TASK, num_trials=2, num_envs=2, seed=EVAL_STREAM_OFFSET + 42,
+        max_steps=12, progress=False, loop=loop,
+    )  # fmt: skip
+    assert (result["trials"], result["successes"], result["mean_episode_length"]) == (2, 0, 12)
+
+
 # ---------------------------------------------------------------------- expert (slow)
 @pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(PAPER_TASKS))
