@@ -204,3 +204,21 @@ def test_baseline_trials_cap_only_the_baseline_rows():
     assert rows[0]["diverged"] == 0
     with pytest.raises(ValueError, match="baseline_trials: got 0"):
         run_suite(None, cases, baselines=["expert"], baseline_trials=0)
+
+
+def test_the_benchmark_table_resumes_from_its_rows_dir(tmp_path, monkeypatch, capsys):
+    """--rows-dir: a finished task and level is stored, and a second run reuses it (nothing
+    recomputed); another --episodes is recomputed, not mixed in."""
+    from dipole_trl.evaluation import benchmark_table
+
+    argv = ["--tasks", "close_box", "--levels", "L0", "--no-variants", "--rows-dir", str(tmp_path)]
+    first = benchmark_table.main([*argv, "--episodes", "2"])
+    assert [p.name for p in tmp_path.iterdir()] == ["close_box__L0.json"]
+
+    def recompute(*args, **kwargs):
+        raise AssertionError("a stored task and level was computed again")
+
+    monkeypatch.setattr(benchmark_table, "table_rows", recompute)
+    assert benchmark_table.main([*argv, "--episodes", "2"]) == first
+    with pytest.raises(AssertionError, match="computed again"):
+        benchmark_table.main([*argv, "--episodes", "3"])
