@@ -287,7 +287,7 @@ def test_a_smoke_training_cell_generates_trains_and_evaluates_on_libero(tmp_path
     assert (out / "results.json").exists()
 
 
-@pytest.mark.parametrize("module", ["levels"])
+@pytest.mark.parametrize("module", ["levels", "tasks"])
 def test_docstring_examples_run(module):
     import doctest
     import importlib

@@ -10,6 +10,7 @@ the tabletop and MetaWorld tasks. Needs the ``libero`` extra
 ``ImportError`` naming the extra.
 
 * :class:`~dipole_trl.envs.libero.sim.LiberoSim` -- the simulator core;
+* :mod:`~dipole_trl.envs.libero.tasks` -- the task names and their classes;
 * :mod:`~dipole_trl.envs.libero.levels` -- L0-L2 and their IID / OOD pools;
 * :mod:`~dipole_trl.envs.libero.expert` -- the scripted pick-and-place expert;
 * :mod:`~dipole_trl.envs.libero.compat` -- the import gate.
@@ -18,10 +19,10 @@ the tabletop and MetaWorld tasks. Needs the ``libero`` extra
 """
 
 from dipole_trl.envs.libero.compat import INSTALL_HINT, require_libero
-from dipole_trl.envs.libero.sim import (
+from dipole_trl.envs.libero.sim import LiberoSim
+from dipole_trl.envs.libero.tasks import (
     LIBERO_PREFIX,
     PAPER_TASKS,
-    LiberoSim,
     libero_task_class,
     libero_task_names,
 )
