@@ -168,7 +168,7 @@ def test_levels_draw_materials_layout_and_camera_from_their_split():
 
 
 # ---------------------------------------------------------------------- camera and cloud
-def test_points_lie_on_the_surfaces_a_ray_cast_meets_and_the_floor_at_z_zero(official):
+def test_points_lie_on_the_surfaces_a_ray_cast_meets_and_the_floor_at_z_zero():
     """Back-projected depth against MuJoCo ray casts from the camera: the target object's
     and the gripper's cloud points lie where the ray through them first meets that body,
     and the floor's pixels back-project to z = 0."""
@@ -214,6 +214,14 @@ def test_points_lie_on_the_surfaces_a_ray_cast_meets_and_the_floor_at_z_zero(off
     on_floor = np.array(on_floor)
     assert on_floor.sum() > 20
     assert np.abs(world[on_floor, 2]).max() < 2e-3
+    env.close()
+
+
+def test_a_goal_the_expert_cannot_play_is_refused_by_name():
+    env = make_base_env("libero/libero_goal/0", render=False, expert=True, seed=0)
+    assert env.sim.container == ""  # "open the middle drawer": no (In object container)
+    with pytest.raises(NotImplementedError, match=r"goals \(In object container\) only"):
+        env.sim.expert_action()
     env.close()
 
 

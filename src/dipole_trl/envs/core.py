@@ -180,6 +180,12 @@ class SimulatorBase(ABC):
     def _build(self) -> None:
         """Builds the suite's model, data and camera from the checked settings."""
 
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(task={self.TASK!r}, level={self.level!r}, "
+            f"split={self.split!r}, image_size={self.image_size})"
+        )
+
 
 class EpisodeStream:
     """Which episodes an env plays: index ``offset + k * stride`` at its ``k``-th reset.

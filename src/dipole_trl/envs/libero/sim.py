@@ -181,7 +181,7 @@ class LiberoSim(SimulatorBase):
                 geom_groups=VISUAL_GROUPS,
             )
         self._expert = None
-        if self.expert:
+        if self.expert and self.container:  # the expert picks and places, nothing else
             from dipole_trl.envs.libero.expert import PickPlaceExpert
 
             self._expert = PickPlaceExpert(m, self.data, self.target, self.container)
@@ -363,12 +363,12 @@ class LiberoSim(SimulatorBase):
 
     def expert_action(self) -> np.ndarray:
         """The scripted pick-and-place expert's next action: float32 [7]."""
-        if self._expert is None:
-            raise RuntimeError(f"{self.TASK}: built without expert=True")
-        if not self.container:
+        if self._expert is None and self.expert:
             raise NotImplementedError(
                 f"{self.TASK}: the scripted expert handles goals (In object container) only"
             )
+        if self._expert is None:
+            raise RuntimeError(f"{self.TASK}: built without expert=True")
         return np.clip(self._expert.action(), self.action_low, self.action_high).astype(np.float32)
 
     def close(self) -> None:
@@ -379,9 +379,3 @@ class LiberoSim(SimulatorBase):
         if getattr(self, "env", None) is not None:
             self.env.close()
             self.env = None
-
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(task={self.TASK!r}, level={self.level!r}, "
-            f"split={self.split!r}, image_size={self.image_size})"
-        )

@@ -292,12 +292,6 @@ class MetaWorldSim(SimulatorBase):
             self.camera.close()
             self.camera = None
 
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(task={self.TASK!r}, level={self.level!r}, "
-            f"split={self.split!r}, image_size={self.image_size})"
-        )
-
 
 def metaworld_task_names() -> list[str]:
     """Every MetaWorld v3 task as ``"metaworld/<name>"``, sorted (needs the extra)."""
