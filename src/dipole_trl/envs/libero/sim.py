@@ -35,7 +35,8 @@ import os
 import mujoco
 import numpy as np
 
-from dipole_trl.envs.camera import RgbdCamera, look_at_quat
+from dipole_trl.envs.appearance import apply_materials, sample_camera_around
+from dipole_trl.envs.camera import RgbdCamera
 from dipole_trl.envs.core import EVAL_STREAM_OFFSET, SimulatorBase, check_finite_action
 from dipole_trl.envs.libero.compat import quiet, require_libero
 from dipole_trl.envs.libero.levels import (
@@ -45,7 +46,6 @@ from dipole_trl.envs.libero.levels import (
     SURFACE_MATERIALS,
     TEXTURE_POOL,
 )
-from dipole_trl.envs.randomization import APPEARANCE_POOLS, jitter_colour
 
 __all__ = ["VISUAL_GROUPS", "LiberoSim"]
 
@@ -217,22 +217,10 @@ class LiberoSim(SimulatorBase):
         return [i for i, n in enumerate(names) if any(n.startswith(f"{o}_") for o in objects)]
 
     def _apply_materials(self, rng: np.random.Generator) -> None:
-        m = self.model
-        for surface, material in SURFACE_MATERIALS.items():
-            mat = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, material)
-            if mat < 0:
-                continue
-            texture = TEXTURE_POOL.sample(rng, self.split)
-            tint = APPEARANCE_POOLS[f"{surface}_tint"].sample(rng, self.split)
-            specular = APPEARANCE_POOLS[f"{surface}_specular"].sample(rng, self.split)
-            tex = -1 if texture is None else mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, texture)
-            m.mat_texid[mat, mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex
-            m.mat_rgba[mat] = (*tint, 1.0)
-            m.mat_specular[mat] = specular
-        jitter = APPEARANCE_POOLS["object_jitter"]
-        for mat in self._object_materials:
-            rgba = m.mat_rgba[mat]
-            m.mat_rgba[mat] = (*jitter_colour(rgba[:3], jitter.sample(rng, self.split))[:3], rgba[3])
+        apply_materials(
+            self.model, SURFACE_MATERIALS, TEXTURE_POOL, rng, self.split,
+            object_materials=self._object_materials,
+        )  # fmt: skip
 
     def _sample_camera(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
         """L2: an eye offset, a look-at offset and a field of view of the split."""
@@ -241,12 +229,7 @@ class LiberoSim(SimulatorBase):
         mujoco.mju_quat2Mat(rot, quat0)
         forward = -rot.reshape(3, 3)[:, 2]
         target0 = eye0 + forward * (eye0[2] / -forward[2])  # where the axis meets the floor
-        p = CAMERA_POOLS
-        dx, dy = p["eye_xy"].sample(rng, self.split)
-        eye = eye0 + np.array([dx, dy, p["eye_z"].sample(rng, self.split)])
-        tx, ty = p["target"].sample(rng, self.split)
-        target = target0 + np.array([tx, ty, 0.0])
-        return eye, look_at_quat(eye, target), float(p["fovy"].sample(rng, self.split))
+        return sample_camera_around(eye0, target0, CAMERA_POOLS, rng, self.split)
 
     def _xy(self, name: str) -> np.ndarray:
         a = self._qpos[name]
