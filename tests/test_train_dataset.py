@@ -204,7 +204,7 @@ def test_an_import_that_does_not_fit_its_simulator_is_refused(tmp_path):
 
     # at import: robomimic's 7-d actions and 5-d proprio are not close_box's 9 / 9
     src = _robomimic(tmp_path / "demo.hdf5")
-    with pytest.raises(DatasetImportError, match=r"--task close_box: the data's action has 7 dimensions, the task's 9"):
+    with pytest.raises(DatasetImportError, match=r"--task close_box --level L0: the action of task 'close_box' has 9 dimensions .*, the data's has 7"):
         import_robomimic(src, tmp_path / "a", cameras=["agentview"], proprio=("robot0_eef_pos", "robot0_gripper_qpos"), task="close_box", progress=False)
     with pytest.raises(DatasetImportError, match=r"unknown task 'close_the_box'"):
         import_zarr(_sim_zarr(tmp_path / "b.zarr"), tmp_path / "b", task="close_the_box", progress=False)
@@ -217,7 +217,7 @@ def test_an_import_that_does_not_fit_its_simulator_is_refused(tmp_path):
     meta = json.loads(meta_path.read_text())
     meta["info"].update(task="close_box", level="L0")
     meta_path.write_text(json.dumps(meta))
-    with pytest.raises(SystemExit, match=r"names the simulator task 'close_box', whose proprio has 9 dimensions, but the data's has 5"):
+    with pytest.raises(SystemExit, match=r"info.task: the proprio of task 'close_box' has 9 dimensions .*, the data's has 5"):
         parse_config(_smoke(tmp_path / "d", tmp_path / "x"))
 
 

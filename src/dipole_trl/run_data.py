@@ -170,21 +170,15 @@ def _check_suite(layout: DatasetLayout) -> None:
     proprioception sizes are the data's (an import's ``--task`` checked this too)."""
     if not layout.suite:
         return
-    from dipole_trl.envs.make import task_class  # mujoco, only for a simulator's data
+    from dipole_trl.envs.make import check_task_sizes  # mujoco, only for a simulator's data
 
-    task = layout.suite["task"]
     try:
-        cls = task_class(task)
+        check_task_sizes(layout.suite["task"], layout.action_dim, layout.proprio_dim)
     except (ValueError, ImportError) as err:
-        raise ConfigError(f"--dataset {layout.root}: metadata.json info.task: {err}") from None
-    for name, got in (("action", layout.action_dim), ("proprio", layout.proprio_dim)):
-        want = getattr(cls, f"{name}_dim")
-        if got != want:
-            raise ConfigError(
-                f"--dataset {layout.root}: metadata.json names the simulator task {task!r}, "
-                f"whose {name} has {want} dimensions, but the data's has {got}; a dataset "
-                "evaluated in a simulator must be recorded in it"
-            )
+        raise ConfigError(
+            f"--dataset {layout.root}: metadata.json info.task: {err}; a dataset evaluated "
+            "in a simulator must be recorded in it"
+        ) from None
 
 
 def _check_policy(cfg: TrainConfig, layout: DatasetLayout) -> None:

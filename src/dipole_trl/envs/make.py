@@ -24,6 +24,7 @@ __all__ = [
     "LIBERO_PREFIX",
     "METAWORLD_PREFIX",
     "benchmark_version_of",
+    "check_task_sizes",
     "make_env",
     "make_base_env",
     "make_sim",
@@ -59,6 +60,23 @@ def task_class(task: str) -> type:
             f"and '{LIBERO_PREFIX}<suite>/<task>' (dipole_trl.envs.libero.libero_task_names())"
         )
     return TASKS[task]
+
+
+def check_task_sizes(task: str, action_dim: int | None, proprio_dim: int | None) -> None:
+    """Refuses data whose action or proprioception size is not ``task``'s.
+
+    Raises:
+        ValueError: an unknown task (listing the valid ones), or a size that differs
+            (naming both and what the task's vector holds).
+    """
+    cls = task_class(task)
+    for name, got in (("action", action_dim), ("proprio", proprio_dim)):
+        want = getattr(cls, f"{name}_dim")
+        if got != want:
+            raise ValueError(
+                f"the {name} of task {task!r} has {want} dimensions "
+                f"({getattr(cls, f'{name.upper()}_DOC')}), the data's has {got}"
+            )
 
 
 def benchmark_version_of(task: str, level: str | None = None) -> int | None:

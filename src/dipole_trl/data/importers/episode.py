@@ -241,22 +241,17 @@ def suite_metadata(
     """
     if not task:
         return {}
-    from dipole_trl.envs.make import benchmark_version_of, task_class  # mujoco, only when asked
+    from dipole_trl.envs.make import benchmark_version_of, check_task_sizes  # mujoco
     from dipole_trl.envs.randomization import check_level
 
     try:
-        cls = task_class(task)
         check_level(level)
+        check_task_sizes(task, int(action_dim), int(proprio_dim))
     except (ValueError, ImportError) as err:
-        raise DatasetImportError(f"{where}: --task {task} --level {level}: {err}") from None
-    for name, got in (("action", action_dim), ("proprio", proprio_dim)):
-        want = getattr(cls, f"{name}_dim")
-        if int(got) != want:
-            raise DatasetImportError(
-                f"{where}: --task {task}: the data's {name} has {got} dimensions, the task's "
-                f"{want} ({getattr(cls, f'{name.upper()}_DOC')}); import it without --task "
-                "(validation only) or name the task it was recorded in"
-            )
+        raise DatasetImportError(
+            f"{where}: --task {task} --level {level}: {err}; import it without --task "
+            "(validation only) or name the task it was recorded in"
+        ) from None
     return {
         "task": task,
         "level": level,
