@@ -25,7 +25,7 @@ import torch
 from dipole_trl import DiffusionLoss, keys, make_policy
 from dipole_trl.data import load_demonstrations
 from dipole_trl.policy import count_parameters
-from dipole_trl.run_config import preset_policy_fields
+from dipole_trl.configs.run import preset_policy_fields
 
 MODELS = (
     "dipole",

@@ -36,7 +36,7 @@ import torch
 from dipole_trl import make_policy
 from dipole_trl.checkpoint import load_policy
 from dipole_trl.evaluation import evaluate
-from dipole_trl.run_config import preset_policy_fields
+from dipole_trl.configs.run import preset_policy_fields
 
 MODES = ("collector-latched", "collector-early", "lockstep-latched", "lockstep-early")
 

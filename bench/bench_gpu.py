@@ -51,9 +51,9 @@ from tensordict import TensorDict
 
 from dipole_trl import DiffusionLoss, keys, make_optimizer, make_policy
 from dipole_trl.data import DemonstrationBuffer, DemonstrationWriter
-from dipole_trl.run_config import preset_policy_fields
+from dipole_trl.configs.run import preset_policy_fields
 from dipole_trl.runtime import MEMORY_FORMATS, resolve_memory_format, set_memory_format
-from dipole_trl.training import autocast_dtype
+from dipole_trl.optim import autocast_dtype
 from dipole_trl.transforms.fps import farthest_point_sampling
 from dipole_trl.transforms.point_cloud import depth_to_point_cloud
 

@@ -33,7 +33,7 @@ from dipole_trl import make_policy
 from dipole_trl.envs import make_base_env
 from dipole_trl.envs.core import EVAL_STREAM_OFFSET
 from dipole_trl.evaluation import evaluate
-from dipole_trl.run_config import preset_policy_fields
+from dipole_trl.configs.run import preset_policy_fields
 
 
 def step_cost(task: str, steps: int = 100) -> tuple[float, float]:

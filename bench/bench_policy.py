@@ -29,9 +29,9 @@ from tensordict import TensorDict
 from dipole_trl import EMA, DiffusionLoss, keys, make_lr_scheduler, make_optimizer, make_policy
 from dipole_trl.checkpoint import build_policy
 from dipole_trl.policy import count_parameters
-from dipole_trl.run_config import PRESETS as RUN_PRESETS
-from dipole_trl.run_config import TrainConfig, preset_policy_fields
-from dipole_trl.training import autocast_dtype
+from dipole_trl.configs.run import PRESETS as RUN_PRESETS
+from dipole_trl.configs.run import TrainConfig, preset_policy_fields
+from dipole_trl.optim import autocast_dtype
 
 PRESETS = {
     # Table S1 of the paper.

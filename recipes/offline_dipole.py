@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from tqdm import trange
 
-from dipole_trl.config import ConfigError
+from dipole_trl.configs.policy import ConfigError
 from dipole_trl.objectives import DiffusionLoss
 from dipole_trl.train import (
     DivergenceGuard,
@@ -55,7 +55,7 @@ from dipole_trl.train import (
     update,
     write_train_summary,
 )
-from dipole_trl.training import EMA, make_logger
+from dipole_trl.optim import EMA, make_logger
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -562,7 +562,7 @@ def test_docstring_examples_run(module):
 
 
 def test_config_fields_of_the_baselines():
-    from dipole_trl.config import ConfigError, PolicyConfig
+    from dipole_trl.configs.policy import ConfigError, PolicyConfig
 
     vit = PolicyConfig.for_model("rgbd_vit")
     assert (vit.vit_config, vit.max_depth, vit.rgb_in_channels) == ("base", 3.0, None)

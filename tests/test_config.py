@@ -9,7 +9,7 @@ from tensordict import TensorDict
 
 from dipole_trl import DiffusionLoss, PolicyConfig, make_policy
 from dipole_trl.checkpoint import build_policy, load_policy, save_checkpoint
-from dipole_trl.config import MODEL_NAMES, ConfigError
+from dipole_trl.configs.policy import MODEL_NAMES, ConfigError
 from dipole_trl.data import DemonstrationBuffer, DemonstrationWriter
 from dipole_trl.keys import ACTION_KEY, DEPTH_KEY, POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY
 

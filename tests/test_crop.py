@@ -8,7 +8,7 @@ import torch
 from _policy_utils import make_obs, make_small_policy
 
 from dipole_trl import DiffusionLoss, keys
-from dipole_trl.config import ConfigError, PolicyConfig
+from dipole_trl.configs.policy import ConfigError, PolicyConfig
 from dipole_trl.modules.crop import ImageCrop
 
 

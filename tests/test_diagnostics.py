@@ -163,7 +163,7 @@ def test_a_demonstration_replayed_in_its_own_layout_succeeds_where_it_did(tmp_pa
     from dipole_trl.data import DemonstrationBuffer, read_metadata
     from dipole_trl.data.demos import ensure_demonstrations
     from dipole_trl.diagnostics import trace_rollouts
-    from dipole_trl.run_config import preset_config
+    from dipole_trl.configs.run import preset_config
 
     data = ensure_demonstrations(
         tmp_path, "close_box", "L0", 2, image_size=32, num_points=64, seed=42, progress=False

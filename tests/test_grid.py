@@ -231,7 +231,7 @@ def test_a_cell_at_another_precision_than_the_finished_ones_is_not_run(
     # mix, so the grid refuses to train the cell instead of finding out after it
     from dipole_trl.evaluation import write_results
     from dipole_trl.experiments.grid import GridCell, GridConfig, main, precision_here
-    from dipole_trl.training import autocast_dtype
+    from dipole_trl.optim import autocast_dtype
 
     recipe = tmp_path / "mark_cell.py"
     recipe.write_text(_MARK_CELL)

@@ -30,19 +30,18 @@ FLOORS: dict[str, int] = {
     # plain networks (tensors in / out), TorchRL transforms, training helpers
     "modules": 1,
     "transforms": 1,
-    "training": 1,
+    "optim": 1,
     # the model registry (entries of modules), the simulated benchmarks
     "models": 2,
     "envs": 2,
     # the policy's configuration; the results.json schema (below evaluation and experiments)
-    "config": 3,
+    "configs": 3,
     "results_schema": 3,
     # the policy as a TensorDict module, the episode executor that runs one (history and
     # chunk execution, under the evaluation and the robot runner), the training run's
     # configuration, demonstrations
     "policy": 4,
     "executor": 4,
-    "run_config": 4,
     "data": 4,
     # the loss, checkpoints, the evaluation suite, the run's data (benchmark or --dataset)
     "objectives": 5,
@@ -71,7 +70,7 @@ FORBIDDEN: dict[str, set[str]] = {
 TYPE_ONLY: set[tuple[str, str]] = {
     # the registry names PolicyConfig in annotations only (under TYPE_CHECKING); config
     # imports the registry at run time
-    ("models", "config"),
+    ("models", "configs"),
 }
 
 
@@ -146,7 +145,7 @@ ALL_IMPORTS = [imp for path in sorted(PACKAGE.rglob("*.py")) for imp in _imports
 def test_the_reader_sees_every_kind_of_import():
     """The parser finds what it must judge: a function-level and a TYPE_CHECKING import."""
     kinds = {(imp.module, imp.target, imp.where) for imp in ALL_IMPORTS}
-    assert ("dipole_trl.models", "dipole_trl.config", "TYPE_CHECKING") in kinds
+    assert ("dipole_trl.models", "dipole_trl.configs.policy", "TYPE_CHECKING") in kinds
     assert ("dipole_trl.experiments.grid", "dipole_trl.train", "function") in kinds
     assert ("dipole_trl.modules.ponder", "dipole_trl.geometry", "module") in kinds
     assert len(ALL_IMPORTS) > 150

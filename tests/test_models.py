@@ -18,7 +18,7 @@ from dipole_trl import (
     make_policy,
     models,
 )
-from dipole_trl.config import MODEL_NAMES, ConfigError
+from dipole_trl.configs.policy import MODEL_NAMES, ConfigError
 from dipole_trl.experiments.tables import display_name
 from dipole_trl.models import ModelSpec, model_names, model_spec, register_model, registered
 from dipole_trl.modules.condition import ObservationEncoder

@@ -5,8 +5,8 @@ from _policy_utils import ACTION_DIM, PROPRIO_DIM, make_obs, make_small_policy
 from tensordict import TensorDict
 from torchrl.modules import MultiStepActorWrapper
 
-from dipole_trl import POLICY_NAMES, DiffusionLoss, keys, make_policy
-from dipole_trl.config import ConfigError
+from dipole_trl import MODEL_NAMES, DiffusionLoss, keys, make_policy
+from dipole_trl.configs.policy import ConfigError
 
 UNET_BASE, UNET_PER_COND = 62_993_545, 14_336
 # per-step condition size of each variant at the paper's settings (To = 3)
@@ -42,7 +42,7 @@ def test_paper_defaults():
     assert policy.scheduler.num_train_timesteps == 100
 
 
-@pytest.mark.parametrize("name", POLICY_NAMES)
+@pytest.mark.parametrize("name", MODEL_NAMES)
 def test_every_variant_unet_size_at_paper_settings(name):
     policy = make_policy(name, action_dim=9, proprio_dim=9)
     assert policy.global_cond_dim == 3 * STEP_DIM[name]
@@ -50,7 +50,7 @@ def test_every_variant_unet_size_at_paper_settings(name):
 
 
 def test_variants_differ_as_named():
-    enc = {n: make_small_policy(n).obs_encoder for n in POLICY_NAMES}
+    enc = {n: make_small_policy(n).obs_encoder for n in MODEL_NAMES}
     assert enc["dipole_no_dropout"].dropout.p == 0.0
     assert (
         enc["dipole_no_residual"].fusion.residual is False and enc["dipole"].fusion.residual is True
@@ -66,7 +66,7 @@ def test_variants_differ_as_named():
     assert enc["rgb_resnet18"].point_encoder is None and enc["pc_dp3"].rgb_encoder is None
 
 
-@pytest.mark.parametrize("name", POLICY_NAMES)
+@pytest.mark.parametrize("name", MODEL_NAMES)
 def test_in_and_out_keys(name):
     policy = make_small_policy(name)
     expected = {

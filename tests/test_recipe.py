@@ -405,7 +405,7 @@ def test_train_from_python_is_the_command_lines_job(uninterrupted, data_dir, tmp
     proc = _run("--preset", "fast", module="dipole_trl.train", check=False)
     assert proc.returncode != 0 and "--preset: got 'fast', expected one of" in proc.stderr
     # and train(cfg) from Python trains exactly what the command line trained
-    from dipole_trl.run_config import preset_config
+    from dipole_trl.configs.run import preset_config
     from dipole_trl.train import train
 
     out = tmp_path / "in_process"
@@ -463,7 +463,7 @@ def _a_run_directory(out: Path, data_dir: Path) -> Path:
     """What a smoke run leaves in ``out`` (its config.json, checkpoints), without training."""
     from dataclasses import asdict
 
-    from dipole_trl.run_config import preset_config
+    from dipole_trl.configs.run import preset_config
 
     cfg = preset_config("smoke", out=str(out), data_dir=str(data_dir), skip_eval=True)
     (out / "checkpoints").mkdir(parents=True)
@@ -474,8 +474,8 @@ def _a_run_directory(out: Path, data_dir: Path) -> Path:
 
 
 def test_a_reused_out_is_refused_and_overwrite_clears_only_a_run(data_dir, tmp_path):
-    from dipole_trl.config import ConfigError
-    from dipole_trl.run_config import preset_config
+    from dipole_trl.configs.policy import ConfigError
+    from dipole_trl.configs.run import preset_config
     from dipole_trl.train import prepare_out, train
 
     out = _a_run_directory(tmp_path / "reused", data_dir)
@@ -500,8 +500,8 @@ def test_a_reused_out_is_refused_and_overwrite_clears_only_a_run(data_dir, tmp_p
 
 def test_resume_refuses_every_changed_training_field_by_name(data_dir, tmp_path):
     from dipole_trl.checkpoint import restore_training_state, save_checkpoint
-    from dipole_trl.config import ConfigError
-    from dipole_trl.run_config import check_resume, preset_config
+    from dipole_trl.configs.policy import ConfigError
+    from dipole_trl.configs.run import check_resume, preset_config
     from dipole_trl.train import train
 
     out = _a_run_directory(tmp_path / "changed", data_dir)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dipole_trl.run_config import TrainConfig, preset_config
+from dipole_trl.configs.run import TrainConfig, preset_config
 from dipole_trl.runtime import resolve_device, resolve_memory_format, runtime_info
 from dipole_trl.train import parse_config
 

@@ -21,13 +21,13 @@ from _import_utils import WORKSPACE, camera, floor_depth, frames  # noqa: E402
 from _lerobot_v21 import episode_arrays, write_lerobot_v21  # noqa: E402
 
 from dipole_trl.checkpoint import load_checkpoint, load_policy  # noqa: E402
-from dipole_trl.config import ConfigError  # noqa: E402
+from dipole_trl.configs.policy import ConfigError  # noqa: E402
 from dipole_trl.data import DemonstrationWriter, read_metadata  # noqa: E402
 from dipole_trl.data.importers import import_lerobot, import_robomimic  # noqa: E402
 from dipole_trl.data.layout import DatasetLayout, min_episode_length, plan_episodes  # noqa: E402
 from dipole_trl.deploy import PolicyRunner  # noqa: E402
 from dipole_trl.keys import ACTION_KEY, POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY  # noqa: E402
-from dipole_trl.run_config import preset_config  # noqa: E402
+from dipole_trl.configs.run import preset_config  # noqa: E402
 from dipole_trl.run_data import check_dataset, resolve_dataset  # noqa: E402
 from dipole_trl.train import main, parse_config, train  # noqa: E402
 

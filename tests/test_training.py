@@ -5,7 +5,7 @@ import torch
 from _policy_utils import make_small_policy
 
 from dipole_trl import EMA, make_lr_scheduler, make_optimizer
-from dipole_trl.training import ema_decay
+from dipole_trl.optim import ema_decay
 
 
 def test_ema_decay_formula():
@@ -88,7 +88,7 @@ def test_module_lr_gives_the_rgb_encoder_its_own_scheduled_group():
 
 
 def test_autocast_dtype_resolves_precision(monkeypatch):
-    from dipole_trl.training import autocast_dtype
+    from dipole_trl.optim import autocast_dtype
 
     assert autocast_dtype("fp32", "cpu") is None
     assert autocast_dtype("bf16", "cpu") is torch.bfloat16
@@ -173,7 +173,7 @@ def test_grad_accumulation_gives_the_update_of_the_whole_batch(monkeypatch):
     from _policy_utils import make_obs
 
     from dipole_trl import DiffusionLoss, keys
-    from dipole_trl.training import accumulate_backward
+    from dipole_trl.optim import accumulate_backward
 
     batch = make_obs((8,), n_obs_steps=3, generator=torch.Generator().manual_seed(0))
     pad = torch.zeros(8, 8, dtype=torch.bool)

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from dipole_trl.atomic import write_atomic
-from dipole_trl.config import ConfigError, PolicyConfig
+from dipole_trl.configs.policy import ConfigError, PolicyConfig
 from dipole_trl.policy import DiffusionPolicy
 
 __all__ = [

@@ -56,10 +56,12 @@ Examples:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+if TYPE_CHECKING:  # the key names are read by the torch-free configs; torch only to validate
+    import torch
+    from tensordict import TensorDictBase
+    from tensordict.utils import NestedKey
 
 __all__ = [
     "OBS_KEY",
@@ -132,6 +134,8 @@ def validate_entry(
         ValueError: the shape differs (the message shows what came and what was expected).
         TypeError: the dtype differs.
     """
+    import torch
+
     value = tensordict.get(key, default=None)
     if value is None:
         present = ", ".join(

@@ -1,10 +1,10 @@
 """The model registry: each ``make_policy`` name is one :class:`ModelSpec`, written once.
 
 An entry says what the model is made of (its encoders and fusion), which
-model-dependent :class:`~dipole_trl.config.PolicyConfig` fields it has and their
+model-dependent :class:`~dipole_trl.configs.policy.PolicyConfig` fields it has and their
 defaults (the paper's Table S1 for that model), which it pins, how its observation
 encoder is built, its display name (the paper's column) and its place in the result
-tables. :class:`~dipole_trl.config.PolicyConfig`, :func:`~dipole_trl.policy.make_policy`,
+tables. :class:`~dipole_trl.configs.policy.PolicyConfig`, :func:`~dipole_trl.policy.make_policy`,
 :mod:`dipole_trl.experiments.tables` and :mod:`dipole_trl.experiments.paper` read it;
 nothing else lists models. A new model is one :func:`register_model` call::
 
@@ -49,7 +49,7 @@ from dipole_trl.modules.encoders import PointNetEncoder, ProprioEncoder, ResNet1
 from dipole_trl.modules.fusion import ConcatFusion, ModalityDropout, SharedLatentCrossAttention
 
 if TYPE_CHECKING:  # the config reads this module; the builders only take one
-    from dipole_trl.config import PolicyConfig
+    from dipole_trl.configs.policy import PolicyConfig
 
 __all__ = [
     "BUILTIN_MODEL_NAMES",

@@ -33,7 +33,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, interaction_type
 from tensordict.utils import NestedKey
 
-from dipole_trl.config import MODEL_NAMES, ModelName, PolicyConfig
+from dipole_trl.configs.policy import MODEL_NAMES, ModelName, PolicyConfig
 from dipole_trl.keys import ACTION_KEY, validate_entry
 from dipole_trl.modules.condition import MaskedModality, ObservationEncoder
 from dipole_trl.modules.crop import ImageCrop
@@ -41,11 +41,9 @@ from dipole_trl.modules.diffusion import NoiseScheduler, SamplerName
 from dipole_trl.modules.normalizer import MinMaxNormalizer
 from dipole_trl.modules.unet1d import ConditionalUnet1D
 
-__all__ = ["DiffusionPolicy", "make_policy", "count_parameters", "POLICY_NAMES", "PolicyName"]
+__all__ = ["DiffusionPolicy", "make_policy", "count_parameters"]
 
-PolicyName = ModelName
 CompileMode = Literal["default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs"]
-POLICY_NAMES: tuple[str, ...] = MODEL_NAMES
 
 
 class DiffusionPolicy(TensorDictModuleBase):
@@ -60,7 +58,7 @@ class DiffusionPolicy(TensorDictModuleBase):
     comes from a generator seeded with :attr:`deterministic_seed` at every call, so the
     same observations give the same actions (TorchRL's evaluation convention). Use
     :func:`make_policy` (a model name) or :meth:`from_config` to build one; its
-    :class:`~dipole_trl.config.PolicyConfig` is ``policy.config``.
+    :class:`~dipole_trl.configs.policy.PolicyConfig` is ``policy.config``.
 
     The public methods below are what :class:`~dipole_trl.objectives.DiffusionLoss`,
     the evaluation and user code call: :meth:`encode`, :meth:`predict_noise`,
@@ -512,7 +510,7 @@ def _lookup(stats: Mapping, key: NestedKey):
 
 
 def make_policy(
-    name: PolicyName = "dipole", *, action_dim: int, proprio_dim: int, **overrides: Any
+    name: ModelName = "dipole", *, action_dim: int, proprio_dim: int, **overrides: Any
 ) -> DiffusionPolicy:
     """Builds DIPOLE, one of its ablations, or a single-modality baseline.
 
@@ -551,7 +549,7 @@ def make_policy(
     Keyword Args:
         action_dim: ``Da`` (paper: 9).
         proprio_dim: ``Dp``.
-        **overrides: fields of :class:`~dipole_trl.config.PolicyConfig` (its defaults are
+        **overrides: fields of :class:`~dipole_trl.configs.policy.PolicyConfig` (its defaults are
             the paper's Table S1); one the model pins or does not have is refused by name.
 
     Examples:

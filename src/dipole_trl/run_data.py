@@ -10,11 +10,11 @@
                     the first --num-demos trained, the next --val-episodes held out
 
 :func:`resolve_dataset` is what the command line applies (``explicit`` are the flags the
-user typed); a :class:`~dipole_trl.run_config.TrainConfig` built in Python goes through it
+user typed); a :class:`~dipole_trl.configs.run.TrainConfig` built in Python goes through it
 too, or through :func:`check_dataset`, which refuses fields that disagree with the data.
 
 Examples:
-    >>> from dipole_trl.run_config import preset_config
+    >>> from dipole_trl.configs.run import preset_config
     >>> run_episodes(preset_config("smoke", val_episodes=2)).to_dict()
     {'train': [0, 1, 2], 'val': [3, 4], 'dropped': {}, 'val_rule': 'the 2 episodes after --num-demos 3'}
 """
@@ -26,9 +26,9 @@ from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
-from dipole_trl.config import ConfigError
+from dipole_trl.configs.policy import ConfigError
 from dipole_trl.data.layout import DatasetLayout, EpisodePlan, plan_episodes
-from dipole_trl.run_config import TrainConfig
+from dipole_trl.configs.run import TrainConfig
 
 __all__ = [
     "check_dataset",

@@ -30,8 +30,8 @@ Usage::
 steps (:func:`start_run`, :func:`demonstrations`, :func:`make_demo_buffer`,
 :func:`make_run_policy`, :func:`make_run_optimizer`, :func:`update`, :func:`evaluate`, ...),
 hence the same weights, without resume, periodic checkpoints or DDP. The default preset
-is ``quick``. Every field of :class:`~dipole_trl.run_config.TrainConfig` and of the
-policy's :class:`~dipole_trl.config.PolicyConfig` is a flag (``--model``, ``--down-dims
+is ``quick``. Every field of :class:`~dipole_trl.configs.run.TrainConfig` and of the
+policy's :class:`~dipole_trl.configs.policy.PolicyConfig` is a flag (``--model``, ``--down-dims
 64 128 256``, ``--no-eval-masked``; ``--help`` lists them); ``--preset`` sets several at
 once and the other flags override it. Outputs in ``--out``: ``results.json``,
 ``results.md``, ``success.png``, ``videos/``, ``checkpoint.pt`` (final, EMA included),
@@ -39,7 +39,7 @@ once and the other flags override it. Outputs in ``--out``: ``results.json``,
 
 From Python, :func:`train` runs a :class:`TrainConfig` and returns its summary::
 
-    from dipole_trl.run_config import preset_config
+    from dipole_trl.configs.run import preset_config
     from dipole_trl.train import train
     report = train(preset_config("smoke", out="runs/smoke"))
 """
@@ -75,7 +75,7 @@ from dipole_trl.checkpoint import (
     save_checkpoint,
     training_state,
 )
-from dipole_trl.config import ConfigError, PolicyConfig
+from dipole_trl.configs.policy import ConfigError, PolicyConfig
 from dipole_trl.data import DemonstrationBuffer
 from dipole_trl.data.demos import ensure_demonstrations
 from dipole_trl.data.layout import DatasetLayout
@@ -86,7 +86,7 @@ from dipole_trl.modules.baselines import pretrained_from
 from dipole_trl.objectives import DiffusionLoss
 from dipole_trl.pretrain import load_pretrained_encoder
 from dipole_trl.results_schema import read_results, write_results
-from dipole_trl.run_config import PRESETS, TrainConfig, check_resume, preset_config
+from dipole_trl.configs.run import PRESETS, TrainConfig, check_resume, preset_config
 from dipole_trl.run_data import (
     RUN_FIELDS,
     POLICY_FIELDS,
@@ -101,7 +101,7 @@ from dipole_trl.runtime import (
     runtime_info,
     set_memory_format,
 )
-from dipole_trl.training import (
+from dipole_trl.optim import (
     EMA,
     accumulate_backward,
     autocast_dtype,
@@ -223,7 +223,7 @@ def prepare_out(out: Path, cfg: TrainConfig) -> None:
     overwritten and a later ``--resume`` would mix the two); ``overwrite`` clears the
     run outputs (:data:`RUN_OUTPUTS`) first, and refuses a directory holding anything
     else. With ``resume``, the run's ``config.json`` must match ``cfg``
-    (:func:`~dipole_trl.run_config.check_resume`).
+    (:func:`~dipole_trl.configs.run.check_resume`).
 
     Raises:
         ConfigError: names ``out``, what it holds and the flags that would proceed.

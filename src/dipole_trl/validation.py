@@ -71,7 +71,7 @@ class OfflineValidation:
 
     Args:
         root: the dataset directory.
-        policy_cfg: the :class:`~dipole_trl.config.PolicyConfig` trained (its window and
+        policy_cfg: the :class:`~dipole_trl.configs.policy.PolicyConfig` trained (its window and
             observation keys choose what is read).
         episodes: the held-out episode ids.
 

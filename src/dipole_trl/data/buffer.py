@@ -477,7 +477,7 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
     def for_policy(cls, root: str | os.PathLike, config: Any, **kwargs: Any) -> DemonstrationBuffer:
         """The buffer a policy trains on: its window and only the observations it reads.
 
-        ``config`` is a :class:`~dipole_trl.config.PolicyConfig`; ``n_obs_steps``,
+        ``config`` is a :class:`~dipole_trl.configs.policy.PolicyConfig`; ``n_obs_steps``,
         ``horizon`` and ``n_action_steps`` come from ``config.window`` (so the buffer
         and the policy cannot disagree), and ``obs_keys`` are ``config.observation_keys``
         (no depth map is read for a policy that never looks at one).

@@ -158,7 +158,7 @@ class DatasetLayout:
         """Refuses a policy that reads what the dataset does not hold, or at another size.
 
         Args:
-            policy_cfg: a :class:`~dipole_trl.config.PolicyConfig`.
+            policy_cfg: a :class:`~dipole_trl.configs.policy.PolicyConfig`.
 
         Raises:
             ValueError: names the dataset, the model, the missing key (with the importer's

@@ -5,7 +5,7 @@
   (:func:`eval_stream`); :func:`write_results` / :func:`read_results` for
   ``results.json`` (:mod:`dipole_trl.results_schema`'s, re-exported). Both recipes, the
   benchmark table and the experiment grid use it.
-* :func:`make_eval_env` (``env.py``) -- ``K`` envs playing disjoint episodes of one
+* :func:`make_eval_env` (``batched_env.py``) -- ``K`` envs playing disjoint episodes of one
   seeded stream, with ``InitTracker``, ``StepCounter`` and the observations at their
   stock keys (given ``n_obs_steps``, stacked in place by ``CatFrames``:
   ``[K, To, ...]``). :func:`make_policy_env` stacks them at the keys a policy reads, for
@@ -32,7 +32,7 @@ Examples:
 """
 
 from dipole_trl.evaluation.blind import blind_replay, mean_action_sequence
-from dipole_trl.evaluation.env import (
+from dipole_trl.evaluation.batched_env import (
     EVAL_SEED,
     EVAL_STREAM_OFFSET,
     HISTORY_CANDIDATES,

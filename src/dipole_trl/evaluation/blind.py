@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
+from dipole_trl.evaluation.batched_env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
 from dipole_trl.evaluation.rollout import _run
 from dipole_trl.executor import EpisodeExecutor
 from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY

@@ -1,6 +1,6 @@
 """Closed-loop evaluation of a policy in lockstep chunks, counting exact trials.
 
-:func:`evaluate` steps :func:`~dipole_trl.evaluation.env.make_eval_env`'s batch through
+:func:`evaluate` steps :func:`~dipole_trl.evaluation.batched_env.make_eval_env`'s batch through
 an :class:`~dipole_trl.executor.EpisodeExecutor` (the observation history and the chunk
 execution the robot runner uses too): at every chunk boundary the policy predicts for the
 whole batch, the next ``Ta`` steps execute the chunk, and a sub-env whose episode ends
@@ -47,7 +47,7 @@ from torchrl.modules import MultiStepActorWrapper
 from tqdm import tqdm
 
 from dipole_trl.envs.observation import EPISODE_KEY
-from dipole_trl.evaluation.env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
+from dipole_trl.evaluation.batched_env import EVAL_SEED, STEP_COUNT_KEY, make_eval_env
 from dipole_trl.executor import CHUNK_MODES, ChunkMode, EpisodeExecutor
 from dipole_trl.keys import ACTION_CHUNK_KEY, ACTION_KEY, OBS_KEY, RGB_KEY
 from dipole_trl.modules.condition import MaskedModality

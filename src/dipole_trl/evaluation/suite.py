@@ -46,7 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from dipole_trl.envs.observation import EXPERT_ACTION_KEY
 from dipole_trl.evaluation.blind import blind_replay
-from dipole_trl.evaluation.env import EVAL_STREAM_OFFSET
+from dipole_trl.evaluation.batched_env import EVAL_STREAM_OFFSET
 from dipole_trl.evaluation.rollout import evaluate
 from dipole_trl.keys import ACTION_CHUNK_KEY
 

@@ -244,7 +244,7 @@ def precision_here(
     flags: a ``--recipe``'s own flags are the script's business."""
     from dipole_trl.runtime import resolve_device
     from dipole_trl.train import parse_config
-    from dipole_trl.training import autocast_dtype
+    from dipole_trl.optim import autocast_dtype
 
     try:
         with contextlib.redirect_stderr(io.StringIO()):

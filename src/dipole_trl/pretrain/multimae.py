@@ -45,7 +45,7 @@ from dipole_trl.modules.depth import DEFAULT_MAX_DEPTH, normalize_depth
 from dipole_trl.modules.multimae import MultiMAEEncoder, MultiMAEPretrainer
 from dipole_trl.pretrain import find_encoder
 from dipole_trl.pretrain.loop import dataset_record, parse_command, pretraining_loop, write_summary
-from dipole_trl.training import make_lr_scheduler
+from dipole_trl.optim import make_lr_scheduler
 
 __all__ = [
     "ENCODER_FORMAT",

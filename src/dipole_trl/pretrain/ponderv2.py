@@ -55,7 +55,7 @@ from dipole_trl.modules.ponder import PonderV2Renderer, sample_rays
 from dipole_trl.modules.spunet import SPUNET_CONFIGS, SpUNetEncoder
 from dipole_trl.pretrain import find_encoder
 from dipole_trl.pretrain.loop import dataset_record, parse_command, pretraining_loop, write_summary
-from dipole_trl.training import make_lr_scheduler
+from dipole_trl.optim import make_lr_scheduler
 
 __all__ = [
     "ENCODER_FORMAT",

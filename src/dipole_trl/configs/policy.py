@@ -20,7 +20,7 @@ A config is a plain dict away (:meth:`to_dict` / :meth:`from_dict`, JSON-safe) a
 stored in every checkpoint.
 
 Examples:
-    >>> from dipole_trl.config import PolicyConfig
+    >>> from dipole_trl.configs.policy import PolicyConfig
     >>> cfg = PolicyConfig.for_model("dipole", image_size=64, num_points=256)
     >>> cfg.window
     DataWindow(n_obs_steps=3, horizon=8, n_action_steps=4)

@@ -1,7 +1,7 @@
 """The training run's configuration: :class:`TrainConfig` and the named :data:`PRESETS`.
 
 A run is a :class:`TrainConfig` (data, optimization, bookkeeping, evaluation) holding a
-:class:`~dipole_trl.config.PolicyConfig` (the model). A preset is a named group of
+:class:`~dipole_trl.configs.policy.PolicyConfig` (the model). A preset is a named group of
 settings applied before the user's flags (:func:`preset_config`); ``paper`` is Table S1
 of the paper (the dataclass defaults), ``quick`` fits a 2-core CPU in about 30 minutes,
 ``smoke`` runs the whole pipeline in about a minute.
@@ -11,7 +11,7 @@ on a machine that has torch and nothing else (no tyro, MuJoCo or gymnasium). The
 and the training job live in :mod:`dipole_trl.train`.
 
 Examples:
-    >>> from dipole_trl.run_config import preset_config
+    >>> from dipole_trl.configs.run import preset_config
     >>> cfg = preset_config("smoke", "pc_dp3")
     >>> cfg.policy.model, cfg.policy.image_size, cfg.batch_size
     ('pc_dp3', 32, 4)
@@ -24,7 +24,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from dipole_trl.config import ConfigError, PolicyConfig
+from dipole_trl.configs.policy import ConfigError, PolicyConfig
 
 __all__ = [
     "PRESETS",
@@ -185,7 +185,7 @@ class TrainConfig:
         Every field is checked here; :func:`~dipole_trl.train.parse_config` and
         :func:`~dipole_trl.train.train` call it before any demonstration is generated or
         any step is taken (the policy's own fields are checked by
-        :class:`~dipole_trl.config.PolicyConfig` when it is built).
+        :class:`~dipole_trl.configs.policy.PolicyConfig` when it is built).
 
         Raises:
             ConfigError: names the first bad field, the value received and the one expected.

@@ -273,7 +273,7 @@ def make_policy_env(
     Args:
         task: as in :func:`dipole_trl.envs.make_env`.
         policy: a :class:`~dipole_trl.policy.DiffusionPolicy` (anything with a
-            ``config`` :class:`~dipole_trl.config.PolicyConfig` and ``in_keys``).
+            ``config`` :class:`~dipole_trl.configs.policy.PolicyConfig` and ``in_keys``).
         level, split: as in :func:`dipole_trl.envs.make_env`.
 
     Keyword Args:
