@@ -15,7 +15,7 @@ import torch
 from dipole_trl import DiffusionLoss, keys, make_policy
 from dipole_trl.data import load_demonstrations
 from dipole_trl.data.generate import generate
-from dipole_trl.modules.baselines import BASELINE_NAMES, build_observation_encoder, pretrained_from
+from dipole_trl.modules.baselines import pretrained_from
 from dipole_trl.modules.depth import DepthNormalizer, normalize_depth
 from dipole_trl.modules.encoders import ResNet18Encoder
 from dipole_trl.modules.multimae import MultiMAEEncoder, MultiMAEPretrainer, patchify
@@ -24,6 +24,7 @@ from dipole_trl.policy import count_parameters
 from dipole_trl.pretrain.multimae import load_pretrained_encoder, pretrain_multimae
 
 IMAGE, POINTS, TO, HORIZON = 32, 64, 2, 8
+BASELINE_NAMES = ("rgbd_resnet18", "rgbd_vit", "rgbd_multimae", "pc_ponderv2")
 SMOKE = dict(
     image_size=IMAGE,
     num_points=POINTS,
@@ -221,8 +222,10 @@ def test_baseline_trains_on_benchmark_data(name, batch):
 
 
 def test_unknown_baseline_and_config_are_refused():
-    with pytest.raises(ValueError, match="rgbd_vit"):
-        build_observation_encoder("rgbd_swin", proprio_dim=9, image_size=32)
+    with pytest.raises(ValueError, match="model: got 'rgbd_swin', expected one of.*'rgbd_vit'"):
+        make_policy("rgbd_swin", action_dim=9, proprio_dim=9, image_size=32)
+    with pytest.raises(ValueError, match="spunet_config: got 'huge', expected one of"):
+        make_policy("pc_ponderv2", action_dim=9, proprio_dim=9, spunet_config="huge")
     with pytest.raises(ValueError, match="patch size"):
         RGBDViTEncoder(36, config="cpu")
     with pytest.raises(ValueError, match="unknown config"):
@@ -565,11 +568,14 @@ def test_config_fields_of_the_baselines():
     from dipole_trl.configs.policy import ConfigError, PolicyConfig
 
     vit = PolicyConfig.for_model("rgbd_vit")
-    assert (vit.vit_config, vit.max_depth, vit.rgb_in_channels) == ("base", 3.0, None)
+    assert (vit.encoder.vit_config, vit.encoder.max_depth) == ("base", 3.0)
+    assert "rgb_in_channels" not in vit.to_dict()
     assert vit.observation_keys == (keys.RGB_KEY, keys.DEPTH_KEY, keys.PROPRIO_KEY)
     assert PolicyConfig.from_dict(vit.to_dict()) == vit
     pc = PolicyConfig.for_model("pc_ponderv2")
-    assert (pc.spunet_config, pc.voxel_size, pc.point_feature_dim) == ("ponderv2", 0.005, 128)
+    assert (pc.encoder.spunet_config, pc.encoder.voxel_size, pc.encoder.point_feature_dim) == (
+        "ponderv2", 0.005, 128
+    )
     assert pc.observation_keys == (keys.POINT_CLOUD_KEY, keys.PROPRIO_KEY)
     with pytest.raises(
         ConfigError, match="vit_config: got 'cpu', but the 'dipole' model has no such option"

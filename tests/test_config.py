@@ -1,4 +1,4 @@
-"""PolicyConfig: Table S1 once, model-dependent fields, refusals by name, round trips, the window."""
+"""PolicyConfig: Table S1 once, each model's own options, refusals by name, round trips, the window."""
 
 import json
 
@@ -19,8 +19,9 @@ def test_the_defaults_are_table_s1():
     assert (cfg.image_size, cfg.num_points) == (256, 4096)
     assert cfg.window == (3, 8, 4)
     assert cfg.down_dims == (256, 512, 1024) and (cfg.kernel_size, cfg.n_groups) == (5, 8)
-    assert (cfg.dropout_p, cfg.dropout_granularity, cfg.dropout_keep_one) == (0.2, "step", False)
-    assert (cfg.fusion_dim, cfg.num_heads, cfg.point_feature_dim) == (256, 8, 128)
+    enc = cfg.encoder
+    assert (enc.dropout_p, enc.dropout_granularity, enc.dropout_keep_one) == (0.2, "step", False)
+    assert (enc.fusion_dim, enc.num_heads, enc.point_feature_dim) == (256, 8, 128)
     assert (cfg.num_train_timesteps, cfg.sampler, cfg.num_inference_steps) == (100, "ddpm", 100)
 
 
@@ -36,14 +37,26 @@ def test_round_trip_through_json_and_a_checkpoint(model, tmp_path):
     assert restored.config == cfg and isinstance(restored.config.down_dims, tuple)
 
 
-def test_model_dependent_fields_take_the_models_values():
-    assert PolicyConfig.for_model("pc_dp3").point_feature_dim == 64
-    assert PolicyConfig.for_model("dipole_no_dropout").dropout_p == 0.0
+def test_each_model_has_its_own_options_only():
+    assert PolicyConfig.for_model("pc_dp3").encoder.point_feature_dim == 64
+    assert PolicyConfig.for_model("dipole_no_dropout").encoder.dropout_p == 0.0
     for model in ("pc_dp3", "rgb_resnet18", "dipole_early_fusion"):
-        cfg = PolicyConfig.for_model(model)
-        assert (cfg.dropout_p, cfg.fusion_dim, cfg.num_heads) == (None, None, None)
-    assert PolicyConfig.for_model("dipole_concat").num_heads is None
-    assert PolicyConfig.for_model("rgb_resnet18").point_feature_dim is None
+        own = PolicyConfig.for_model(model).to_dict()
+        assert not {"dropout_p", "fusion_dim", "num_heads"} & set(own)
+    assert "num_heads" not in PolicyConfig.for_model("dipole_concat").to_dict()
+    assert "point_feature_dim" not in PolicyConfig.for_model("rgb_resnet18").to_dict()
+
+
+def test_a_config_of_the_older_flat_form_reads_the_same():
+    """Checkpoints and results.json files written before the model classes hold every
+    model-dependent field, None where the model lacked it."""
+    old = {**PolicyConfig.for_model("pc_dp3").to_dict(), "dropout_p": None, "fusion_dim": None,
+           "crop_size": None, "rgb_pool": None}  # fmt: skip
+    assert PolicyConfig.from_dict(old) == PolicyConfig.for_model("pc_dp3")
+    with pytest.raises(ConfigError, match="dropout_p: got 0.2, but the 'pc_dp3' model has no such"):
+        PolicyConfig.from_dict({**old, "dropout_p": 0.2})
+    nested = PolicyConfig.for_model("dipole_no_dropout", dropout_p=0.0)
+    assert nested.to_dict()["dropout_p"] == 0.0 and "dropout_granularity" not in nested.to_dict()
 
 
 @pytest.mark.parametrize(

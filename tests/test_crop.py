@@ -53,19 +53,19 @@ def test_eval_crop_is_the_centre_and_seeded_training_repeats():
 
 
 def test_config_resolves_and_refuses_crop_size():
-    assert PolicyConfig.for_model("dipole").crop_size == 0  # the paper: no augmentation
-    assert PolicyConfig.for_model("pc_dp3").crop_size is None  # no image
+    assert PolicyConfig.for_model("dipole").encoder.crop_size == 0  # the paper: no augmentation
+    assert "crop_size" not in PolicyConfig.for_model("pc_dp3").to_dict()  # no image
     with pytest.raises(ConfigError, match="crop_size.*'pc_dp3' model has no such option"):
         PolicyConfig.for_model("pc_dp3", crop_size=28)
     with pytest.raises(ConfigError, match=r"crop_size: got 40.*image_size=32"):
         PolicyConfig.for_model("dipole", image_size=32, crop_size=40)
     with pytest.raises(ConfigError, match=r"crop_size: got 28.*ResNet-18 needs 32 x 32 px"):
         PolicyConfig.for_model("rgb_resnet18", image_size=64, crop_size=28)
-    assert PolicyConfig.for_model("rgbd_vit", image_size=32, crop_size=24).crop_size == 24
+    assert PolicyConfig.for_model("rgbd_vit", image_size=32, crop_size=24).encoder.crop_size == 24
     cfg = PolicyConfig.for_model("rgb_resnet18", image_size=40, crop_size=32)
-    assert PolicyConfig.from_dict(cfg.to_dict()).crop_size == 32
+    assert PolicyConfig.from_dict(cfg.to_dict()).encoder.crop_size == 32
     old = {k: v for k, v in cfg.to_dict().items() if k != "crop_size"}  # an older checkpoint
-    assert PolicyConfig.from_dict(old).crop_size == 0
+    assert PolicyConfig.from_dict(old).encoder.crop_size == 0
 
 
 def test_policy_sees_only_the_centre_at_inference_and_random_windows_in_training():

@@ -27,19 +27,19 @@ FLOORS: dict[str, int] = {
     "geometry": 0,
     "runtime": 0,
     "headless": 0,
-    # plain networks (tensors in / out), TorchRL transforms, training helpers
-    "modules": 1,
+    # the configuration layer (torch-free: the model registry of encoder option classes,
+    # the policy's and the training run's configs), TorchRL transforms, training helpers
+    "configs": 1,
     "transforms": 1,
     "optim": 1,
-    # the model registry (entries of modules), the simulated benchmarks
-    "models": 2,
+    # plain networks (tensors in / out) with each model's encoder builder, the simulated
+    # benchmarks
+    "modules": 2,
     "envs": 2,
-    # the policy's configuration; the results.json schema (below evaluation and experiments)
-    "configs": 3,
+    # the results.json schema (below evaluation and experiments)
     "results_schema": 3,
     # the policy as a TensorDict module, the episode executor that runs one (history and
-    # chunk execution, under the evaluation and the robot runner), the training run's
-    # configuration, demonstrations
+    # chunk execution, under the evaluation and the robot runner), demonstrations
     "policy": 4,
     "executor": 4,
     "data": 4,
@@ -61,17 +61,16 @@ FLOORS: dict[str, int] = {
 #: What no part may import, whatever the floors say: the rules the architecture is about.
 FORBIDDEN: dict[str, set[str]] = {
     **{ground: set(FLOORS) - {ground} for ground, f in FLOORS.items() if f == 0},
+    "configs": set(FLOORS) - {"keys", "configs"},  # options only: no networks, no envs
     "modules": {"transforms", "evaluation", "experiments", "deploy", "train"},
     "transforms": {"modules"},
     "evaluation": {"experiments"},
     "results_schema": {"evaluation", "experiments"},
 }
-#: ``(importer, imported)`` pairs allowed upward, each for a reason said here.
-TYPE_ONLY: set[tuple[str, str]] = {
-    # the registry names PolicyConfig in annotations only (under TYPE_CHECKING); config
-    # imports the registry at run time
-    ("models", "configs"),
-}
+#: ``(importer, imported)`` pairs allowed upward, each for a reason said here (none today).
+TYPE_ONLY: set[tuple[str, str]] = set()
+#: What the configuration layer may import from outside the standard library: nothing.
+TORCH_FREE = ("dipole_trl.configs.encoders", "dipole_trl.configs.policy", "dipole_trl.configs.run")
 
 
 @dataclass(frozen=True)
@@ -145,7 +144,7 @@ ALL_IMPORTS = [imp for path in sorted(PACKAGE.rglob("*.py")) for imp in _imports
 def test_the_reader_sees_every_kind_of_import():
     """The parser finds what it must judge: a function-level and a TYPE_CHECKING import."""
     kinds = {(imp.module, imp.target, imp.where) for imp in ALL_IMPORTS}
-    assert ("dipole_trl.models", "dipole_trl.configs.policy", "TYPE_CHECKING") in kinds
+    assert ("dipole_trl.modules.builders", "dipole_trl.configs.policy", "TYPE_CHECKING") in kinds
     assert ("dipole_trl.experiments.grid", "dipole_trl.train", "function") in kinds
     assert ("dipole_trl.modules.ponder", "dipole_trl.geometry", "module") in kinds
     assert len(ALL_IMPORTS) > 150
@@ -188,14 +187,66 @@ def test_forbidden_directions(part):
 
 
 def test_an_import_hidden_in_a_function_is_caught(tmp_path):
-    """The check fails on the cycle this layout removed: a network file reading a transform
-    from inside a function."""
+    """The check fails on an import that points up from inside a function: a network file
+    reading the policy module."""
     fake = tmp_path / "dipole_trl" / "modules" / "rays.py"
     fake.parent.mkdir(parents=True)
-    fake.write_text("def rays():\n    from dipole_trl.transforms.point_cloud import back_project\n")
+    fake.write_text("def rays():\n    from dipole_trl.policy import make_policy\n")
     imports = _imports_of(fake, src=tmp_path)
-    assert [(i.target, i.where) for i in imports] == [
-        ("dipole_trl.transforms.point_cloud", "function")
-    ]
+    assert [(i.target, i.where) for i in imports] == [("dipole_trl.policy", "function")]
     (bad,) = _upward(imports)
-    assert "modules (floor 1) -> transforms (floor 1)" in bad
+    assert "modules (floor 2) -> policy (floor 4)" in bad
+
+def _cycles(imports: list[Import]) -> list[list[str]]:
+    """The import circles between modules (every kind of import counts), each once."""
+    graph: dict[str, set[str]] = {}
+    for imp in imports:
+        if imp.target != imp.module and imp.target != "dipole_trl":
+            graph.setdefault(imp.module, set()).add(imp.target)
+    found, done = [], set()
+
+    def visit(node: str, path: list[str]) -> None:
+        if node in path:
+            cycle = path[path.index(node):]
+            if frozenset(cycle) not in done:
+                done.add(frozenset(cycle))
+                found.append([*cycle, node])
+            return
+        for nxt in sorted(graph.get(node, ())):
+            if (node, nxt) not in seen:
+                seen.add((node, nxt))
+                visit(nxt, [*path, node])
+
+    seen: set[tuple[str, str]] = set()
+    for start in sorted(graph):
+        visit(start, [])
+    return found
+
+
+def test_no_module_imports_itself_through_others():
+    cycles = _cycles(ALL_IMPORTS)
+    assert not cycles, "import circles:\n" + "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_the_circle_check_finds_a_circle(tmp_path):
+    pkg = tmp_path / "dipole_trl"
+    pkg.mkdir()
+    (pkg / "a.py").write_text("from dipole_trl.b import x\n")
+    (pkg / "b.py").write_text("def f():\n    from dipole_trl.a import y\n")
+    imports = [i for p in sorted(pkg.glob("*.py")) for i in _imports_of(p, src=tmp_path)]
+    assert _cycles(imports) == [["dipole_trl.a", "dipole_trl.b", "dipole_trl.a"]]
+
+
+@pytest.mark.parametrize("module", TORCH_FREE)
+def test_the_configuration_layer_imports_no_torch(module):
+    """``PolicyConfig`` and the model registry import in a process without torch's cost:
+    a config can be read, checked and written where no network is built."""
+    import subprocess
+    import sys
+
+    code = f"import sys, {module}; print(sorted(m for m in ('torch', 'tensordict', 'torchrl', 'numpy', 'mujoco') if m in sys.modules))"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True,
+        env={"PYTHONPATH": str(SRC), "PATH": ""},
+    )  # fmt: skip
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -1,8 +1,9 @@
-"""Tests of dipole_trl.models: one registry entry per model, read by the config, the builder and the tables."""
+"""Tests of the model registry: one class and one builder per model, read by the config, the policy and the tables."""
 
 from __future__ import annotations
 
 import doctest
+from dataclasses import dataclass
 
 import pytest
 import torch
@@ -16,11 +17,20 @@ from dipole_trl import (
     make_lr_scheduler,
     make_optimizer,
     make_policy,
-    models,
+)
+from dipole_trl.configs import encoders as models
+from dipole_trl.configs.encoders import (
+    DipoleConfig,
+    EncoderConfig,
+    model_class,
+    model_names,
+    register_model,
+    registered,
 )
 from dipole_trl.configs.policy import MODEL_NAMES, ConfigError
 from dipole_trl.experiments.tables import display_name
-from dipole_trl.models import ModelSpec, model_names, model_spec, register_model, registered
+from dipole_trl.modules import builders
+from dipole_trl.modules.builders import encoder_builder
 from dipole_trl.modules.condition import ObservationEncoder
 from dipole_trl.modules.encoders import ProprioEncoder
 from dipole_trl.train import update
@@ -39,29 +49,34 @@ class _MeanPointEncoder(nn.Module):
         return self.proj(points).mean(-2)
 
 
+@dataclass(frozen=True)
+class ToyConfig(EncoderConfig):
+    """The whole model: its options and parts, in one class."""
+
+    name = "toy_mean_points"
+    display_name = "Toy mean-pooled points"
+    table_order = 55  # between pc_dp3 and pc_ponderv2
+    points, point_encoder = True, "mean"
+    point_feature_dim: int = 16
+
+
+@encoder_builder(ToyConfig)
 def _build_toy(cfg: PolicyConfig) -> ObservationEncoder:
     return ObservationEncoder(
         ProprioEncoder(cfg.proprio_dim, cfg.proprio_feature_dim),
-        point_encoder=_MeanPointEncoder(cfg.point_feature_dim),
+        point_encoder=_MeanPointEncoder(cfg.encoder.point_feature_dim),
     )
 
 
-TOY = ModelSpec(
-    "toy_mean_points",
-    display_name="Toy mean-pooled points",
-    build_encoder=_build_toy,
-    points=True,
-    point_encoder="mean",
-    defaults={"point_feature_dim": 16},
-    table_order=55,  # between pc_dp3 and pc_ponderv2
-)
+TOY = ToyConfig
 SMALL = dict(image_size=32, num_points=64, down_dims=(16, 32), num_inference_steps=2)
 
 
 def test_a_model_registered_in_one_place_builds_and_trains_one_step():
     with registered(TOY):
         cfg = PolicyConfig.for_model("toy_mean_points", action_dim=9, proprio_dim=9, **SMALL)
-        assert cfg.point_feature_dim == 16 and cfg.dropout_p is None and not cfg.uses_rgb
+        assert cfg.encoder == ToyConfig(point_feature_dim=16) and not cfg.uses_rgb
+        assert "dropout_p" not in cfg.to_dict()  # only its own options
         assert PolicyConfig.from_dict(cfg.to_dict()) == cfg
         with pytest.raises(ConfigError, match="fusion_dim: got 128, but the 'toy_mean_points'"):
             PolicyConfig.for_model("toy_mean_points", fusion_dim=128)
@@ -95,20 +110,49 @@ def test_a_model_registered_in_one_place_builds_and_trains_one_step():
         PolicyConfig.for_model("toy_mean_points")
 
 
-def test_registry_refuses_a_duplicate_and_an_unknown_field_by_name():
+def test_registry_refuses_a_duplicate_a_partless_model_and_an_unknown_name():
+    @dataclass(frozen=True)
+    class Again(DipoleConfig):
+        name = "dipole"
+
     with pytest.raises(ValueError, match="'dipole' is registered already"):
-        register_model(ModelSpec("dipole", "again", _build_toy, points=True))
-    with pytest.raises(ValueError, match=r"\['hidden_dim'\] are not model-dependent fields"):
-        ModelSpec("bad", "bad", _build_toy, points=True, defaults={"hidden_dim": 3})
+        register_model(Again)
+
+    @dataclass(frozen=True)
+    class Nothing(EncoderConfig):
+        name, display_name = "nothing", "Nothing"
+
+    with pytest.raises(ValueError, match="'nothing' needs rgb = True or points = True"):
+        register_model(Nothing)
     with pytest.raises(ValueError, match="model: got 'nope', expected one of"):
-        model_spec("nope")
+        model_class("nope")
+
+
+def test_a_model_without_a_builder_is_refused_by_name_and_a_derived_one_builds_like_its_base():
+    @dataclass(frozen=True)
+    class Orphan(EncoderConfig):
+        name, display_name, points = "orphan", "Orphan", True
+
+    with registered(Orphan), pytest.raises(LookupError, match="no encoder builder for Orphan"):
+        make_policy("orphan", action_dim=9, proprio_dim=9, **SMALL)
+
+    @dataclass(frozen=True)
+    class WideDipole(DipoleConfig):
+        name, display_name = "wide_dipole", "Wide DIPOLE"
+        fusion_dim: int = 64
+        num_heads: int = 4
+
+    with registered(WideDipole):
+        policy = make_policy("wide_dipole", action_dim=9, proprio_dim=9, **SMALL)
+        assert policy.obs_encoder.fusion.rgb_queries_pc.num_heads == 4
+    assert builders.build_dipole_family in builders._BUILDERS.values()
 
 
 def test_every_builtin_model_is_one_entry_with_its_paper_name():
     assert set(MODEL_NAMES) == set(model_names())
     assert display_name("dipole") == "DIPOLE" and display_name("pc_dp3") == "PointCloud_DP3"
-    assert model_spec("dipole_no_dropout").fixed == {"dropout_p": 0.0}
-    assert PolicyConfig.for_model("dipole_no_dropout").dropout_p == 0.0
+    assert model_class("dipole_no_dropout").fixed == {"dropout_p": 0.0}
+    assert PolicyConfig.for_model("dipole_no_dropout").encoder.dropout_p == 0.0
     with pytest.raises(ConfigError, match="fixes it at 0.0"):
         PolicyConfig.for_model("dipole_no_dropout", dropout_p=0.5)
 
@@ -120,10 +164,13 @@ def test_docstring_examples_run():
 
 # ------------------------------------------------- a model published as an entry point
 _PLUGIN = '''
-"""A model package of its own: one ModelSpec, published as a dipole_trl.models entry point."""
+"""A model package of its own: one class and one builder, published as a dipole_trl.models entry point."""
+from dataclasses import dataclass
+
 from torch import nn
 
-from dipole_trl.models import ModelSpec
+from dipole_trl.configs.encoders import EncoderConfig
+from dipole_trl.modules.builders import encoder_builder
 from dipole_trl.modules.condition import ObservationEncoder
 from dipole_trl.modules.encoders import ProprioEncoder
 
@@ -137,15 +184,19 @@ class MeanPoints(nn.Module):
         return self.proj(points).mean(-2)
 
 
+@dataclass(frozen=True)
+class MeanPointsConfig(EncoderConfig):
+    name, display_name, table_order = "plugin_mean_points", "Plugin mean-pooled points", 56
+    points, point_encoder = True, "mean"
+    point_feature_dim: int = 16
+
+
+@encoder_builder(MeanPointsConfig)
 def build(cfg):
     return ObservationEncoder(
         ProprioEncoder(cfg.proprio_dim, cfg.proprio_feature_dim),
-        point_encoder=MeanPoints(cfg.point_feature_dim),
+        point_encoder=MeanPoints(cfg.encoder.point_feature_dim),
     )
-
-
-SPEC = ModelSpec("plugin_mean_points", "Plugin mean-pooled points", build, points=True,
-                 point_encoder="mean", defaults={"point_feature_dim": 16}, table_order=56)
 '''
 
 
@@ -156,7 +207,7 @@ def _publish_plugin(root):
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-model-plugin\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(
-        "[dipole_trl.models]\nplugin_mean_points = toy_model_plugin:SPEC\n"
+        "[dipole_trl.models]\nplugin_mean_points = toy_model_plugin:MeanPointsConfig\n"
     )
 
 
@@ -187,14 +238,14 @@ def test_the_grid_accepts_an_entry_point_and_refuses_a_model_of_this_process_onl
             check_names(["toy_mean_points"], ["close_box"], ["L0"], [42])
 
 
-def test_an_entry_point_that_is_no_model_spec_is_refused_by_name(tmp_path, monkeypatch):
+def test_an_entry_point_that_is_no_model_class_is_refused_by_name(tmp_path, monkeypatch):
     _publish_plugin(tmp_path)
     (tmp_path / "toy_model_plugin-0.1.dist-info" / "entry_points.txt").write_text(
         "[dipole_trl.models]\nplugin_mean_points = toy_model_plugin:build\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(models, "_plugins_loaded", False)
-    with pytest.raises(TypeError, match="entry point plugin_mean_points = 'toy_model_plugin:build'.*got function, expected a ModelSpec"):
+    with pytest.raises(TypeError, match="entry point plugin_mean_points = 'toy_model_plugin:build'.*got function, expected an EncoderConfig class"):
         model_names()
 
 

@@ -545,7 +545,7 @@ def test_spatial_softmax_pooling_finds_a_bright_spot_and_trains_the_resnet():
     out.square().sum().backward()
     assert enc.net.conv1.weight.grad.abs().sum() > 0
     policy = make_policy("dipole", action_dim=9, proprio_dim=9, image_size=64, rgb_pool="spatial_softmax")
-    assert policy.config.rgb_pool == "spatial_softmax"
-    assert make_policy("dipole", action_dim=9, proprio_dim=9).config.rgb_pool == "avg"
+    assert policy.config.encoder.rgb_pool == "spatial_softmax"
+    assert make_policy("dipole", action_dim=9, proprio_dim=9).config.encoder.rgb_pool == "avg"
     with pytest.raises(ConfigError, match="rgb_pool"):
         make_policy("pc_dp3", action_dim=9, proprio_dim=9, rgb_pool="avg")

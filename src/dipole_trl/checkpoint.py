@@ -88,12 +88,8 @@ def _config_from_v1(spec: Mapping[str, Any]) -> dict:
     model = spec["name"]
     # v1 stored every option whatever the model; keep those this model has
     defaults = PolicyConfig.for_model(model)
-    pinned = {"dipole_no_dropout": ("dropout_p",)}.get(model, ())
-    keep = {
-        k: v
-        for k, v in overrides.items()
-        if v is not None and getattr(defaults, k, None) is not None and k not in pinned
-    }
+    has, pinned = defaults.to_dict(), defaults.encoder.fixed
+    keep = {k: v for k, v in overrides.items() if v is not None and k in has and k not in pinned}
     config = PolicyConfig.for_model(
         model,
         action_dim=spec["action_dim"],

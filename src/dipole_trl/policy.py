@@ -33,8 +33,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase, interaction_type
 from tensordict.utils import NestedKey
 
-from dipole_trl.configs.policy import MODEL_NAMES, ModelName, PolicyConfig
+from dipole_trl.configs.policy import ModelName, PolicyConfig
 from dipole_trl.keys import ACTION_KEY, validate_entry
+from dipole_trl.modules import build_encoder
 from dipole_trl.modules.condition import MaskedModality, ObservationEncoder
 from dipole_trl.modules.crop import ImageCrop
 from dipole_trl.modules.diffusion import NoiseScheduler, SamplerName
@@ -104,7 +105,8 @@ class DiffusionPolicy(TensorDictModuleBase):
         self.proprio_normalizer = MinMaxNormalizer(config.proprio_dim)
         self.point_normalizer = MinMaxNormalizer(3)
         # Diffusion Policy's crop (random in train mode, centred in eval), before the encoder
-        self.image_crop = ImageCrop(config.crop_size) if config.crop_size else None
+        crop = getattr(config.encoder, "crop_size", 0)  # models with an image have one
+        self.image_crop = ImageCrop(crop) if crop else None
         self.in_keys = list(config.observation_keys)
         self.out_keys = [config.action_pred_key, config.action_chunk_key]
         if isinstance(obs_encoder, ObservationEncoder):
@@ -268,7 +270,7 @@ class DiffusionPolicy(TensorDictModuleBase):
         to, s = self.n_obs_steps, self.image_size
         uses_rgb, uses_depth, uses_points = self._reads
         if uses_rgb:
-            channels = 3 if uses_depth else self.config.rgb_in_channels
+            channels = 3 if uses_depth else getattr(self.config.encoder, "rgb_in_channels", 3)
             validate_entry(
                 tensordict,
                 self.rgb_key,
@@ -534,10 +536,12 @@ def make_policy(
                               weights are loaded
     ========================  =========================================================
 
-    Each name is one entry of the model registry (:mod:`dipole_trl.models`), which says
-    what it is made of and builds its observation encoder; the last four call
-    :func:`dipole_trl.modules.baselines.build_observation_encoder`.
-    :func:`dipole_trl.models.register_model` adds a name.
+    Each name is one class of the model registry (:mod:`dipole_trl.configs.encoders`),
+    which holds its options and says what it is made of; the builder registered for that
+    class (:mod:`dipole_trl.modules.builders`, the last four in
+    :mod:`dipole_trl.modules.baselines`) builds its observation encoder. A new model is
+    one :func:`~dipole_trl.configs.encoders.register_model` class and one
+    :func:`~dipole_trl.modules.builders.encoder_builder` function.
 
     Every variant shares the proprio MLP and the diffusion head. The per-step condition
     is ``fusion (256) + proprio (64) = 320`` for DIPOLE, so the paper's global condition
@@ -549,8 +553,9 @@ def make_policy(
     Keyword Args:
         action_dim: ``Da`` (paper: 9).
         proprio_dim: ``Dp``.
-        **overrides: fields of :class:`~dipole_trl.configs.policy.PolicyConfig` (its defaults are
-            the paper's Table S1); one the model pins or does not have is refused by name.
+        **overrides: fields of :class:`~dipole_trl.configs.policy.PolicyConfig` and of the
+            model's class (their defaults are the paper's Table S1); one the model pins or
+            does not have is refused by name.
 
     Examples:
         >>> import torch
@@ -565,7 +570,7 @@ def make_policy(
         >>> out = policy.eval()(obs)
         >>> out[keys.ACTION_PRED_KEY].shape, out[keys.ACTION_CHUNK_KEY].shape
         (torch.Size([2, 8, 9]), torch.Size([2, 4, 9]))
-        >>> policy.config.dropout_p, policy.config.window
+        >>> policy.config.encoder.dropout_p, policy.config.window
         (0.2, DataWindow(n_obs_steps=3, horizon=8, n_action_steps=4))
     """
     config = PolicyConfig.for_model(
@@ -575,8 +580,8 @@ def make_policy(
 
 
 def _build(cfg: PolicyConfig) -> DiffusionPolicy:
-    """The model's registry entry builds the observation encoder; the head is shared."""
-    return _assemble(cfg, cfg.spec.build_encoder(cfg))
+    """The builder of the model's class builds the observation encoder; the head is shared."""
+    return _assemble(cfg, build_encoder(cfg))
 
 
 def _assemble(cfg: PolicyConfig, obs_encoder: ObservationEncoder) -> DiffusionPolicy:

@@ -1,23 +1,25 @@
 """``PolicyConfig``: every option of a policy, typed and documented once; the paper's Table S1.
 
-The dataclass defaults *are* the paper's Table S1 (the only place it is written down).
-Each name of :func:`~dipole_trl.policy.make_policy` is a function of the config,
-:meth:`PolicyConfig.for_model`; options that depend on the model default to ``None``,
-which ``__post_init__`` resolves to that model's value (its entry in the model registry,
-:mod:`dipole_trl.models`, the one place a model is described), and an option the model
-pins or does not have is refused by name::
+The dataclass defaults *are* the paper's Table S1 (the only place it is written down):
+the options every model shares (sizes, the data window, the proprioception MLP, the
+diffusion head, the keys) here, and the observation encoder's own options in the
+model's class (:mod:`dipole_trl.configs.encoders`), held whole in :attr:`PolicyConfig.encoder`.
+:meth:`PolicyConfig.for_model` takes both kinds flat and refuses by name an option the
+model pins or does not have::
 
     PolicyConfig.for_model("pc_dp3")                       point_feature_dim 64, no dropout
-    PolicyConfig.for_model("dipole_no_dropout", dropout_p=0.5)   ValueError: dropout_p ...
-    PolicyConfig.for_model("dipole_early_fusion", num_heads=4)   ValueError: num_heads ...
+    PolicyConfig.for_model("dipole_no_dropout", dropout_p=0.5)   ConfigError: dropout_p ...
+    PolicyConfig.for_model("dipole_early_fusion", num_heads=4)   ConfigError: num_heads ...
 
 The data window (``To``, ``T``, ``Ta``) lives here and nowhere else: the demonstration
 buffer and the evaluation read :attr:`PolicyConfig.window`. The observation layout
 (``image_size``, ``num_points``) also lives here: the envs render and sample at it; the
 networks themselves take any number of points.
 
-A config is a plain dict away (:meth:`to_dict` / :meth:`from_dict`, JSON-safe) and is
-stored in every checkpoint.
+A config is a flat plain dict away (:meth:`to_dict` / :meth:`from_dict`, JSON-safe: the
+shared options, ``model`` and the model's own options side by side) and is stored in
+every checkpoint; a dict of the older flat form, with ``None`` for the options a model
+lacked, reads the same. This module imports no torch.
 
 Examples:
     >>> from dipole_trl.configs.policy import PolicyConfig
@@ -26,8 +28,8 @@ Examples:
     DataWindow(n_obs_steps=3, horizon=8, n_action_steps=4)
     >>> PolicyConfig.from_dict(cfg.to_dict()) == cfg
     True
-    >>> PolicyConfig.for_model("pc_dp3").point_feature_dim, PolicyConfig.for_model("pc_dp3").dropout_p
-    (64, None)
+    >>> PolicyConfig.for_model("pc_dp3").encoder
+    PcDp3Config(point_feature_dim=64)
 """
 
 from __future__ import annotations
@@ -35,9 +37,18 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal, NamedTuple, get_args
 
+from dipole_trl.configs.encoders import (
+    LEGACY_MODEL_FIELDS,
+    MODEL_NAMES,
+    DipoleConfig,
+    EncoderConfig,
+    ModelName,
+    model_class,
+)
+from dipole_trl.configs.errors import ConfigError
 from dipole_trl.keys import (
     ACTION_CHUNK_KEY,
     ACTION_PRED_KEY,
@@ -47,22 +58,10 @@ from dipole_trl.keys import (
     PROPRIO_KEY,
     RGB_KEY,
 )
-from dipole_trl.models import BUILTIN_MODEL_NAMES, MODEL_FIELDS, ModelSpec, model_spec
 
 __all__ = ["DataWindow", "ModelName", "MODEL_NAMES", "PolicyConfig", "ConfigError"]
 
-#: A ``make_policy`` name: one of :func:`dipole_trl.models.model_names` (the built-in
-#: ones are :data:`MODEL_NAMES`; :func:`dipole_trl.models.register_model` adds more).
-ModelName = str
-MODEL_NAMES: tuple[str, ...] = BUILTIN_MODEL_NAMES
 SamplerName = Literal["ddpm", "ddim"]
-Granularity = Literal["step", "sample"]
-ViTConfig = Literal["base", "cpu"]
-SpUNetConfig = Literal["ponderv2", "cpu"]
-
-
-class ConfigError(ValueError):
-    """A config field with a value it cannot take; the message names the field."""
 
 
 class DataWindow(NamedTuple):
@@ -73,18 +72,18 @@ class DataWindow(NamedTuple):
     n_action_steps: int
 
 
-
 @dataclass(frozen=True)
 class PolicyConfig:
     """Every option of a DIPOLE policy or baseline; the defaults are the paper's Table S1.
 
-    Fields marked *model-dependent* default to ``None``: the model's own value. A model
-    that pins such a field (``dipole_no_dropout``: ``dropout_p = 0``) or does not have it
-    (``pc_dp3``: no RGB, no dropout, no fusion) refuses any other value, naming it.
+    Build one with :meth:`for_model` (``model`` and ``encoder`` must agree: the encoder
+    is the model's class).
     """
 
     model: ModelName = "dipole"
     """Which policy: DIPOLE, one of its ablations, or a single-modality baseline."""
+    encoder: EncoderConfig = field(default_factory=DipoleConfig)
+    """The model's own options: an instance of its class (:mod:`dipole_trl.configs.encoders`)."""
     action_dim: int = 9
     """``Da``: end-effector position 3 + quaternion 4 + fingers 2 on the benchmark."""
     proprio_dim: int = 9
@@ -101,48 +100,13 @@ class PolicyConfig:
     """``T``: predicted action chunk; divisible by ``2 ** (len(down_dims) - 1)``."""
     n_action_steps: int = 4
     """``Ta``: actions executed per chunk; ``To - 1 + Ta <= T``."""
-    # -- encoders
-    rgb_in_channels: int | None = None
-    """Model-dependent: input channels of the ResNet-18 (3)."""
-    rgb_pool: Literal["avg", "spatial_softmax"] | None = None
-    """Model-dependent (models with a ResNet-18): ``"avg"``, the paper's global average
-    pooling (the default), or ``"spatial_softmax"``, Diffusion Policy's 32 keypoints."""
-    crop_size: int | None = None
-    """Model-dependent (models with an image): Diffusion Policy's augmentation, a random
-    ``crop_size`` square of each frame in training and the centred one at inference
-    (``modules/crop.py``); 0, the default: no crop (the paper is silent on augmentation)."""
-    point_feature_dim: int | None = None
-    """Model-dependent: PointNet output (128; DP3's 64 for ``pc_dp3``)."""
+    # -- proprioception (every model's MLP)
     proprio_feature_dim: int = 64
     """Proprioception MLP output."""
     proprio_noise: float = 0.0
     """Training-time augmentation: the std of Gaussian noise added to the normalized
     proprioception (``[-1, 1]`` units) in train mode, never at inference; 0, the default:
     none (the paper is silent on augmentation; docs/policy.md, "Proprioception noise")."""
-    # -- the baselines' own encoders (modules/baselines.py)
-    max_depth: float | None = None
-    """Model-dependent (RGB-D baselines): metres mapped to +1 by the depth normalization (3.0)."""
-    vit_config: ViTConfig | None = None
-    """Model-dependent (``rgbd_vit``, ``rgbd_multimae``): ``"base"`` (ViT-B/16, paper scale)
-    or ``"cpu"`` (patch 8, width 192, 4 blocks)."""
-    spunet_config: SpUNetConfig | None = None
-    """Model-dependent (``pc_ponderv2``): ``"ponderv2"`` (PonderV2's SpUNet) or ``"cpu"``."""
-    voxel_size: float | None = None
-    """Model-dependent (``pc_ponderv2``): voxel edge in metres (0.005)."""
-    # -- modality dropout (Algorithm 1)
-    dropout_p: float | None = None
-    """Model-dependent: probability of masking each of RGB / point cloud (0.2; 0 for
-    ``dipole_no_dropout``)."""
-    dropout_granularity: Granularity | None = None
-    """Model-dependent: ``"step"``, one draw per batch (Algorithm 1), or ``"sample"``,
-    one per batch element."""
-    dropout_keep_one: bool | None = None
-    """Model-dependent: never mask both modalities in one draw (False: Eq. 2 allows it)."""
-    # -- fusion
-    fusion_dim: int | None = None
-    """Model-dependent: shared latent width of the cross-attention (256)."""
-    num_heads: int | None = None
-    """Model-dependent: attention heads (8); divides ``fusion_dim``."""
     # -- diffusion head (Diffusion Policy's conditional 1D U-Net)
     down_dims: tuple[int, ...] = (256, 512, 1024)
     """U-Net channels per level."""
@@ -170,39 +134,24 @@ class PolicyConfig:
 
     # ------------------------------------------------------------------ derived
     @property
-    def spec(self) -> ModelSpec:
-        """The model's registry entry (:mod:`dipole_trl.models`)."""
-        return model_spec(self.model)
-
-    @property
     def uses_rgb(self) -> bool:
-        """The model has an RGB encoder."""
-        return self.spec.rgb
+        """The model has an image encoder."""
+        return self.encoder.rgb
 
     @property
     def uses_points(self) -> bool:
         """The model has a point-cloud encoder."""
-        return self.spec.points
+        return self.encoder.points
 
     @property
     def uses_depth(self) -> bool:
         """The image is RGB-D: the depth map joins it as a fourth channel."""
-        return self.spec.depth
+        return self.encoder.depth
 
     @property
     def uses_point_color(self) -> bool:
         """The point encoder reads ``[x, y, z, r, g, b]`` (early fusion)."""
-        return self.spec.point_color
-
-    @property
-    def fusion(self) -> str | None:
-        """``"cross_attention"``, ``"concat"`` or ``None`` (one feature only)."""
-        return self.spec.fusion
-
-    @property
-    def fusion_residual(self) -> bool:
-        """The residual around the cross-attention (off in ``dipole_no_residual``)."""
-        return self.spec.residual
+        return self.encoder.point_color
 
     @property
     def observation_keys(self) -> tuple:
@@ -224,26 +173,28 @@ class PolicyConfig:
     # ------------------------------------------------------------------ building
     @classmethod
     def for_model(cls, model: str = "dipole", **overrides: Any) -> PolicyConfig:
-        """The config of a ``make_policy`` name with ``overrides`` (Table S1 elsewhere).
+        """The config of a ``make_policy`` name with ``overrides``, shared options and the
+        model's own alike (Table S1 elsewhere).
 
         Raises:
             ConfigError: an unknown model or field, or a value the model cannot take.
         """
+        encoder_cls = model_class(model)
+        shared, own = _split(encoder_cls, overrides)
         try:
-            model_spec(model)
-        except ValueError as err:
-            raise ConfigError(str(err)) from None
-        names = {f.name for f in fields(cls)} - {"model"}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise ConfigError(
-                f"unknown PolicyConfig fields {unknown}; valid fields: {sorted(names)}"
-            )
-        return cls(model=model, **overrides)
+            encoder = encoder_cls(**own)
+        except TypeError as err:  # not a field: _split names the ones it knows
+            raise ConfigError(f"{model}: {err}") from None
+        return cls(model=model, encoder=encoder, **shared)
 
     def replace(self, **changes: Any) -> PolicyConfig:
-        """A copy with ``changes`` (validated again)."""
-        return dataclasses.replace(self, **changes)
+        """A copy with ``changes``, shared options and the model's own alike (validated
+        again); a new ``model`` starts from that model's defaults."""
+        model = changes.pop("model", self.model)
+        if model != self.model:
+            return PolicyConfig.for_model(model, **{**self._shared(), **changes})
+        shared, own = _split(type(self.encoder), changes)
+        return dataclasses.replace(self, encoder=dataclasses.replace(self.encoder, **own), **shared)
 
     def with_sampler(
         self, sampler: SamplerName | None = None, num_inference_steps: int | None = None
@@ -254,27 +205,30 @@ class PolicyConfig:
             num_inference_steps=num_inference_steps or self.num_inference_steps,
         )
 
+    def _shared(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("model", "encoder")}
+
     # ------------------------------------------------------------------ (de)serialization
     def to_dict(self) -> dict[str, Any]:
-        """Plain containers only (tuples become lists): JSON and ``weights_only`` safe."""
-        return {
-            f.name: list(v) if isinstance(v, tuple) else v
-            for f in fields(self)
-            for v in (getattr(self, f.name),)
-        }
+        """One flat dict of plain containers (tuples become lists): ``model``, the shared
+        options and the model's own. JSON and ``weights_only`` safe."""
+        shared = {k: list(v) if isinstance(v, tuple) else v for k, v in self._shared().items()}
+        return {"model": self.model, **shared, **self.encoder.to_dict()}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PolicyConfig:
-        """Inverse of :meth:`to_dict`; an unknown key is refused by name."""
+        """Inverse of :meth:`to_dict`; an unknown key is refused by name. A dict of the
+        older flat form reads the same: its ``None`` options (those the model lacked) are
+        dropped, an option it lacks is taken at the model's default."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"PolicyConfig.from_dict: got {type(data).__name__}, expected a dict")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(
-                f"unknown PolicyConfig fields {unknown}; valid fields: {sorted(names)}"
-            )
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        data = dict(data)
+        model = data.pop("model", "dipole")
+        if not isinstance(model, str):
+            raise ConfigError(f"model: got {model!r}, expected a model name")
+        own = set(model_class(model).field_names())
+        data = {k: v for k, v in data.items() if not (v is None and k in LEGACY_MODEL_FIELDS and k not in own)}
+        return cls.for_model(model, **{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)
@@ -285,11 +239,12 @@ class PolicyConfig:
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
-        try:
-            spec = model_spec(self.model)
-        except ValueError as err:
-            raise ConfigError(str(err)) from None
-        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        encoder_cls = model_class(self.model)
+        if type(self.encoder) is not encoder_cls:
+            raise ConfigError(
+                f"encoder: got a {type(self.encoder).__name__}, but the {self.model!r} model's "
+                f"is a {encoder_cls.__name__} (build the config with PolicyConfig.for_model)"
+            )
         for name in (
             "rgb_key",
             "point_cloud_key",
@@ -302,32 +257,15 @@ class PolicyConfig:
         ):
             value = getattr(self, name)
             if isinstance(value, list):
-                set_(name, tuple(value))
-
-        # the model-dependent fields, resolved here once from the model's registry entry
-        for name in MODEL_FIELDS:
-            value = getattr(self, name)
-            if name in spec.fixed:
-                if value is not None and value != spec.fixed[name]:
-                    raise ConfigError(
-                        f"{name}: got {value!r}, but the {self.model!r} model fixes it at "
-                        f"{spec.fixed[name]!r}"
-                    )
-                set_(name, spec.fixed[name])
-            elif name in spec.defaults:
-                if value is None:
-                    set_(name, spec.defaults[name])
-            elif value is not None:
-                raise ConfigError(
-                    f"{name}: got {value!r}, but the {self.model!r} model has no such option "
-                    "(leave it unset)"
-                )
+                object.__setattr__(self, name, tuple(value))
         self._check_values()
 
     def _check_values(self) -> None:
         def need(ok: bool, name: str, expected: str) -> None:
             if not ok:
-                raise ConfigError(f"{name}: got {getattr(self, name)!r}, expected {expected}")
+                value = getattr(self, name, None)
+                value = getattr(self.encoder, name) if value is None else value
+                raise ConfigError(f"{name}: got {value!r}, expected {expected}")
 
         for name in (
             "action_dim",
@@ -350,15 +288,26 @@ class PolicyConfig:
                 name,
                 "an integer >= 1",
             )
-        for name in ("rgb_in_channels", "point_feature_dim", "fusion_dim", "num_heads"):
-            value = getattr(self, name)
-            need(value is None or (isinstance(value, int) and value >= 1), name, "an integer >= 1")
+        crop = getattr(self.encoder, "crop_size", 0)
         need(
-            self.crop_size is None
-            or (isinstance(self.crop_size, int) and 0 <= self.crop_size <= self.image_size),
+            crop <= self.image_size,
             "crop_size",
             f"0 (no crop) or an integer in [1, image_size={self.image_size}]",
         )
+        if self.uses_rgb and self.encoder.image_encoder == "resnet18":
+            # the ResNet-18's five stride-2 stages need 32 px
+            if crop:
+                need(
+                    crop >= 32,
+                    "crop_size",
+                    f"0 (no crop) or >= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
+                )
+            else:
+                need(
+                    self.image_size >= 32,
+                    "image_size",
+                    f">= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
+                )
         need(
             isinstance(self.proprio_noise, (int, float))
             and not isinstance(self.proprio_noise, bool)
@@ -366,49 +315,7 @@ class PolicyConfig:
             "proprio_noise",
             "a finite number >= 0 (0: no noise)",
         )
-        if self.crop_size and self.spec.rgb and self.spec.image_encoder == "resnet18":
-            need(  # the ResNet-18's five stride-2 stages need 32 px
-                self.crop_size >= 32,
-                "crop_size",
-                f"0 (no crop) or >= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
-            )
-        if not self.crop_size and self.spec.rgb and self.spec.image_encoder == "resnet18":
-            need(  # the image goes to the ResNet-18 uncropped
-                self.image_size >= 32,
-                "image_size",
-                f">= 32 (the {self.model!r} model's ResNet-18 needs 32 x 32 px)",
-            )
-        need(
-            self.rgb_pool in (None, "avg", "spatial_softmax"),
-            "rgb_pool",
-            "'avg' (the paper) or 'spatial_softmax'",
-        )
         need(self.sampler in get_args(SamplerName), "sampler", f"one of {get_args(SamplerName)}")
-        need(
-            self.dropout_granularity in (None, *get_args(Granularity)),
-            "dropout_granularity",
-            f"one of {get_args(Granularity)}",
-        )
-        need(
-            self.dropout_p is None or 0.0 <= float(self.dropout_p) < 1.0,
-            "dropout_p",
-            "a probability in [0, 1)",
-        )
-        need(self.dropout_keep_one in (None, True, False), "dropout_keep_one", "a bool")
-        need(
-            self.vit_config in (None, *get_args(ViTConfig)),
-            "vit_config",
-            f"one of {get_args(ViTConfig)}",
-        )
-        need(
-            self.spunet_config in (None, *get_args(SpUNetConfig)),
-            "spunet_config",
-            f"one of {get_args(SpUNetConfig)}",
-        )
-        for name in ("max_depth", "voxel_size"):
-            value = getattr(self, name)
-            ok = value is None or (isinstance(value, (int, float)) and value > 0)
-            need(ok, name, "a length > 0 (metres)")
         need(
             self.num_inference_steps <= self.num_train_timesteps,
             "num_inference_steps",
@@ -431,12 +338,6 @@ class PolicyConfig:
             "horizon",
             f"a multiple of {multiple} (the U-Net halves it {len(self.down_dims) - 1} times)",
         )
-        if self.num_heads is not None:
-            need(
-                self.fusion_dim % self.num_heads == 0,
-                "num_heads",
-                f"a divisor of fusion_dim={self.fusion_dim}",
-            )
         for name in (
             "rgb_key",
             "point_cloud_key",
@@ -449,3 +350,24 @@ class PolicyConfig:
             value = getattr(self, name)
             nested = isinstance(value, tuple) and value and all(isinstance(k, str) for k in value)
             need(isinstance(value, str) or nested, name, "a key: a string or a tuple of strings")
+
+
+_SHARED = frozenset(f.name for f in fields(PolicyConfig)) - {"model", "encoder"}
+
+
+def _split(encoder_cls: type[EncoderConfig], options: Mapping[str, Any]) -> tuple[dict, dict]:
+    """``options`` as ``(shared, the model's own)``; an option of neither is refused by name."""
+    own_names = set(encoder_cls.field_names())
+    shared = {k: v for k, v in options.items() if k in _SHARED}
+    own = {k: v for k, v in options.items() if k in own_names}
+    for name, value in options.items():
+        if name in LEGACY_MODEL_FIELDS and name not in own_names:
+            raise ConfigError(
+                f"{name}: got {value!r}, but the {encoder_cls.name!r} model has no such option "
+                "(leave it unset)"
+            )
+    unknown = sorted(set(options) - set(shared) - set(own))
+    if unknown:
+        valid = sorted(_SHARED | own_names)
+        raise ConfigError(f"unknown PolicyConfig fields {unknown}; valid fields: {valid}")
+    return shared, own

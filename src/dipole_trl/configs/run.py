@@ -446,8 +446,8 @@ def preset_policy_fields(preset: str, model: str = "dipole") -> dict[str, Any]:
     """
     if preset not in PRESETS:
         raise ConfigError(f"preset: got {preset!r}, expected one of {sorted(PRESETS)}")
-    own = PolicyConfig.for_model(model)
-    return {k: v for k, v in PRESETS[preset][0].items() if getattr(own, k) is not None}
+    own = PolicyConfig.for_model(model).to_dict()
+    return {k: v for k, v in PRESETS[preset][0].items() if k in own}
 
 
 def preset_config(preset: str = "quick", model: str = "dipole", **overrides: Any) -> TrainConfig:

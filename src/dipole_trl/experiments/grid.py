@@ -76,7 +76,7 @@ from typing import Any, Literal
 
 from dipole_trl.atomic import remove_stale_temporaries, write_json_atomic
 from dipole_trl.envs import LEVELS, task_class
-from dipole_trl.models import ENTRY_POINT_GROUP, model_names, process_wide_model_names
+from dipole_trl.configs.encoders import ENTRY_POINT_GROUP, model_names, process_wide_model_names
 from dipole_trl.results_schema import ResultsError, read_run_results
 
 __all__ = ["GridCell", "GridConfig", "GridError", "cell_is_done", "main", "run_cell", "run_grid"]
@@ -136,8 +136,8 @@ def check_names(
         if model not in process_wide_model_names():
             raise GridError(
                 f"--models: {model!r} is registered in this process only, and every cell is a "
-                f"new process; publish its ModelSpec as an entry point of the group "
-                f"{ENTRY_POINT_GROUP!r} (see dipole_trl.models)"
+                f"new process; publish its model class as an entry point of the group "
+                f"{ENTRY_POINT_GROUP!r} (see dipole_trl.configs.encoders)"
             )
     for task in tasks:
         try:

@@ -16,7 +16,7 @@ names (``AlphabetSoup`` -> ``pick_soup``, ``Butter`` -> ``pick_butter``,
 
 from __future__ import annotations
 
-from dipole_trl.models import BUILTIN_MODEL_NAMES, model_spec
+from dipole_trl.configs.encoders import MODEL_NAMES, model_class
 
 __all__ = [
     "PAPER_MODEL_NAMES",
@@ -29,8 +29,8 @@ __all__ = [
     "DP3_METAWORLD",
 ]
 
-#: the paper's column names (each model's ``display_name`` in :mod:`dipole_trl.models`)
-PAPER_MODEL_NAMES = {name: model_spec(name).display_name for name in BUILTIN_MODEL_NAMES}
+#: the paper's column names (each model's ``display_name`` in :mod:`dipole_trl.configs.encoders`)
+PAPER_MODEL_NAMES = {name: model_class(name).display_name for name in MODEL_NAMES}
 
 #: the paper's task names
 PAPER_TASK_NAMES = {

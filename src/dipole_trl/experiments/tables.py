@@ -68,7 +68,7 @@ from dipole_trl.experiments.paper import (
     PAPER_EMERGENCE,
 )
 from dipole_trl.experiments.results import check_consistent, load_results
-from dipole_trl.models import model_names, model_spec
+from dipole_trl.configs.encoders import model_class, model_names
 from dipole_trl.results_schema import SPLITS, ResultsError, Row, RunResults
 
 __all__ = [
@@ -187,7 +187,7 @@ def _blind(cells: Sequence[RunResults], split: str | None = None) -> Rate | None
 
 def display_name(model: str) -> str:
     """A model's column name: its registry entry's (the paper's), else the label as is."""
-    return model_spec(model).display_name if model in model_names() else model
+    return model_class(model).display_name if model in model_names() else model
 
 
 def _order(names: Iterable[str], order: Sequence[str]) -> list[str]:

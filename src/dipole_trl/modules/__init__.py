@@ -1,5 +1,10 @@
-"""Plain ``nn.Module``s of DIPOLE: tensors in, tensors out."""
+"""Plain ``nn.Module``s of DIPOLE: tensors in, tensors out; each model's encoder builder.
 
+Importing the package registers the built-in builders (``builders.py``, ``baselines.py``).
+"""
+
+from dipole_trl.modules import baselines  # noqa: F401  (registers the baselines' builders)
+from dipole_trl.modules.builders import build_encoder, encoder_builder
 from dipole_trl.modules.condition import ObservationEncoder
 from dipole_trl.modules.diffusion import NoiseScheduler
 from dipole_trl.modules.encoders import PointNetEncoder, ProprioEncoder, ResNet18Encoder
@@ -18,4 +23,6 @@ __all__ = [
     "ProprioEncoder",
     "ResNet18Encoder",
     "SharedLatentCrossAttention",
+    "build_encoder",
+    "encoder_builder",
 ]

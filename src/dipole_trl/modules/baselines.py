@@ -1,12 +1,12 @@
-"""The paper's single-modality baselines that need an encoder DIPOLE lacks: one place.
+"""The paper's single-modality baselines that need an encoder DIPOLE lacks: their builders.
 
 Appendix "Baseline Encoders": every baseline shares DIPOLE's proprio MLP and diffusion
-head and differs only in the observation encoder. :func:`build_observation_encoder`
-builds that encoder for the names below; ``make_policy`` calls it for these names and
-builds the U-Net and the noise schedule around it as for DIPOLE.
+head and differs only in the observation encoder. Each builder below is registered for
+its model's class (:mod:`dipole_trl.configs.encoders`); ``make_policy`` builds the U-Net
+and the noise schedule around it as for DIPOLE.
 
 =================  =========================================  ==================  ==========
-name               observation encoder                        input               feature
+model              observation encoder                        input               feature
 =================  =========================================  ==================  ==========
 ``rgbd_resnet18``  GroupNorm ResNet-18 on 4 channels          RGB-D image         512
 ``rgbd_vit``       timm ViT from scratch, CLS token           RGB-D image         768 / 192
@@ -14,99 +14,99 @@ name               observation encoder                        input             
 ``pc_ponderv2``    PonderV2's SpUNet, 5 mm voxels, max-pool   point cloud (xyz)   128
 =================  =========================================  ==================  ==========
 
-(``rgb_resnet18`` and ``pc_dp3`` are built in ``policy.py`` with DIPOLE's own encoders.)
+(``rgb_resnet18`` and ``pc_dp3`` are built with DIPOLE's own encoders, ``builders.py``.)
 The RGB-D encoders read ``[*B, 4, H, W]``: the RGB channels in ``[-1, 1]`` and the
 depth channel of :func:`~dipole_trl.modules.depth.normalize_depth`; they sit in the
 ``rgb_encoder`` slot of the :class:`~dipole_trl.modules.condition.ObservationEncoder`
 (so ``encoder_grad_norms`` reports them as ``rgb_encoder``). ``pc_ponderv2`` reads the
 point cloud in metres (its voxel size is metric) and needs the ``ponderv2`` extra.
+
+Examples:
+    >>> import torch
+    >>> from dipole_trl.configs.policy import PolicyConfig
+    >>> cfg = PolicyConfig.for_model("rgbd_vit", proprio_dim=9, image_size=32, vit_config="cpu")
+    >>> enc = build_rgbd_vit(cfg)
+    >>> enc(torch.randn(2, 1, 9), rgb=torch.rand(2, 1, 3, 32, 32) * 2 - 1,
+    ...     depth=torch.rand(2, 1, 32, 32)).shape
+    torch.Size([2, 256])
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 from torch import nn
 
+from dipole_trl.configs.encoders import (
+    PcPonderV2Config,
+    RgbdMultiMAEConfig,
+    RgbdResNet18Config,
+    RgbdViTConfig,
+)
+from dipole_trl.modules.builders import encoder_builder
 from dipole_trl.modules.condition import ObservationEncoder
-from dipole_trl.modules.depth import DEFAULT_MAX_DEPTH, DepthNormalizer
+from dipole_trl.modules.depth import DepthNormalizer
 from dipole_trl.modules.encoders import ProprioEncoder, ResNet18Encoder
 
 if TYPE_CHECKING:
-    from dipole_trl.modules.vit import ViTConfigName
+    from dipole_trl.configs.policy import PolicyConfig
 
-__all__ = ["BASELINE_NAMES", "BaselineName", "build_observation_encoder", "pretrained_from"]
+__all__ = [
+    "build_pc_ponderv2",
+    "build_rgbd_multimae",
+    "build_rgbd_resnet18",
+    "build_rgbd_vit",
+    "pretrained_from",
+]
 
-BaselineName = Literal["rgbd_resnet18", "rgbd_vit", "rgbd_multimae", "pc_ponderv2"]
-BASELINE_NAMES: tuple[str, ...] = BaselineName.__args__
+
+def _proprio(cfg: PolicyConfig) -> ProprioEncoder:
+    return ProprioEncoder(cfg.proprio_dim, cfg.proprio_feature_dim)
 
 
-def build_observation_encoder(
-    name: BaselineName,
-    *,
-    proprio_dim: int,
-    image_size: int,
-    proprio_feature_dim: int = 64,
-    max_depth: float = DEFAULT_MAX_DEPTH,
-    vit_config: ViTConfigName = "base",
-    spunet_config: Literal["ponderv2", "cpu"] = "ponderv2",
-    voxel_size: float = 0.005,
-    point_feature_dim: int = 128,
-    rgb_pool: Literal["avg", "spatial_softmax"] = "avg",
-) -> ObservationEncoder:
-    """The observation encoder of one baseline (table in the module docstring).
+def _rgbd(cfg: PolicyConfig, image: nn.Module) -> ObservationEncoder:
+    """An RGB-D image encoder in the ``rgb_encoder`` slot, with the depth normalization."""
+    normalizer = DepthNormalizer(max_depth=cfg.encoder.max_depth)
+    return ObservationEncoder(_proprio(cfg), rgb_encoder=image, depth_normalizer=normalizer)
 
-    Args:
-        name: ``"rgbd_resnet18"``, ``"rgbd_vit"``, ``"rgbd_multimae"`` or ``"pc_ponderv2"``.
 
-    Keyword Args:
-        proprio_dim: ``Dp``; the proprio MLP is DIPOLE's (``proprio_feature_dim`` out).
-        image_size: ``H = W`` of the RGB-D input (the ViTs' patch grid depends on it).
-        max_depth: metres mapped to ``+1`` by the depth normalization.
-        vit_config: ``"base"`` (ViT-B/16, paper scale) or ``"cpu"`` for the two ViTs.
-        spunet_config: ``"ponderv2"`` (paper scale) or ``"cpu"`` for ``pc_ponderv2``.
-        voxel_size: ``pc_ponderv2``'s voxel edge in metres.
-        point_feature_dim: ``pc_ponderv2``'s pooled feature (128).
-        rgb_pool: ``rgbd_resnet18``'s pooling (``"avg"``, or ``"spatial_softmax"``).
+def _seen_size(cfg: PolicyConfig) -> int:
+    """The side of the image the encoder sees (the ViTs' patch grid depends on it)."""
+    return cfg.encoder.crop_size or cfg.image_size
 
-    Returns:
-        An :class:`ObservationEncoder`: ``(proprio [*B, To, Dp], rgb=[*B, To, 3, H, W],
-        depth=[*B, To, H, W])`` or ``(proprio, points=[*B, To, N, 3])`` -> ``[*B, To * step_dim]``.
 
-    Examples:
-        >>> import torch
-        >>> enc = build_observation_encoder("rgbd_vit", proprio_dim=9, image_size=32, vit_config="cpu")
-        >>> enc(torch.randn(2, 1, 9), rgb=torch.rand(2, 1, 3, 32, 32) * 2 - 1,
-        ...     depth=torch.rand(2, 1, 32, 32)).shape
-        torch.Size([2, 256])
-    """
-    if name not in BASELINE_NAMES:
-        raise ValueError(f"unknown baseline {name!r}; valid names: {', '.join(BASELINE_NAMES)}")
-    proprio = ProprioEncoder(proprio_dim, proprio_feature_dim)
-    if name == "pc_ponderv2":
-        from dipole_trl.modules.spunet import SPUNET_CONFIGS, SpUNetEncoder  # the extra
+@encoder_builder(RgbdResNet18Config)
+def build_rgbd_resnet18(cfg: PolicyConfig) -> ObservationEncoder:
+    """The GroupNorm ResNet-18 on RGB + normalized depth, 4 channels."""
+    return _rgbd(cfg, ResNet18Encoder(in_channels=4, pool=cfg.encoder.rgb_pool))
 
-        if spunet_config not in SPUNET_CONFIGS:
-            raise ValueError(
-                f"spunet_config: got {spunet_config!r}, expected one of {sorted(SPUNET_CONFIGS)}"
-            )
-        point = SpUNetEncoder(
-            voxel_size=voxel_size, out_dim=point_feature_dim, **SPUNET_CONFIGS[spunet_config]
-        )
-        return ObservationEncoder(proprio, point_encoder=point)
-    if name == "rgbd_resnet18":
-        image = ResNet18Encoder(in_channels=4, pool=rgb_pool)
-    elif name == "rgbd_vit":  # timm, imported where used: the DIPOLE path runs on torch alone
-        from dipole_trl.modules.vit import RGBDViTEncoder
 
-        image = RGBDViTEncoder(image_size, config=vit_config)
-    else:
-        from dipole_trl.modules.multimae import MultiMAEEncoder
+@encoder_builder(RgbdViTConfig)
+def build_rgbd_vit(cfg: PolicyConfig) -> ObservationEncoder:
+    """A timm ViT from scratch on RGB-D (timm imported here: the DIPOLE path runs on torch alone)."""
+    from dipole_trl.modules.vit import RGBDViTEncoder
 
-        image = MultiMAEEncoder(image_size, config=vit_config)
-    return ObservationEncoder(
-        proprio, rgb_encoder=image, depth_normalizer=DepthNormalizer(max_depth=max_depth)
+    return _rgbd(cfg, RGBDViTEncoder(_seen_size(cfg), config=cfg.encoder.vit_config))
+
+
+@encoder_builder(RgbdMultiMAEConfig)
+def build_rgbd_multimae(cfg: PolicyConfig) -> ObservationEncoder:
+    """MultiMAE: RGB and depth patch adapters, one shared ViT."""
+    from dipole_trl.modules.multimae import MultiMAEEncoder
+
+    return _rgbd(cfg, MultiMAEEncoder(_seen_size(cfg), config=cfg.encoder.vit_config))
+
+
+@encoder_builder(PcPonderV2Config)
+def build_pc_ponderv2(cfg: PolicyConfig) -> ObservationEncoder:
+    """PonderV2's SpUNet over ``voxel_size`` voxels, max-pooled (the ``ponderv2`` extra)."""
+    from dipole_trl.modules.spunet import SPUNET_CONFIGS, SpUNetEncoder  # the extra
+
+    enc = cfg.encoder
+    point = SpUNetEncoder(
+        voxel_size=enc.voxel_size, out_dim=enc.point_feature_dim, **SPUNET_CONFIGS[enc.spunet_config]
     )
+    return ObservationEncoder(_proprio(cfg), point_encoder=point)
 
 
 def pretrained_from(policy: nn.Module) -> str | None:
