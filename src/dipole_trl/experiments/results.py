@@ -5,8 +5,10 @@ by :func:`dipole_trl.results_schema.read_run_results` (the schema, its one reade
 refusals live there). A file that cannot be read or breaks the schema raises
 :class:`~dipole_trl.results_schema.ResultsError` and :func:`load_results` skips it (the
 grid re-runs that cell); :func:`check_consistent` refuses cells of different benchmark
-versions, presets or training settings. :mod:`dipole_trl.experiments.tables` aggregates
-what this reads.
+versions, presets or training settings; :func:`check_seeds_alike` refuses to pool into one
+row the seeds of a setting whose stored configurations differ in more than the seed
+(:data:`SEED_FREE_FIELDS`). :mod:`dipole_trl.experiments.table_builders` aggregates what
+this reads.
 """
 
 from __future__ import annotations
@@ -22,10 +24,19 @@ from dipole_trl.results_schema import (
     SETTING_FIELDS,
     ResultsError,
     RunResults,
+    read_results,
     read_run_results,
 )
 
-__all__ = ["load_results", "check_consistent"]
+__all__ = ["SEED_FREE_FIELDS", "load_results", "check_consistent", "check_seeds_alike"]
+
+#: The fields of a run's stored ``config`` that may differ between the seeds pooled into
+#: one row: the seed itself, where the run wrote (``out``) and found its demonstrations
+#: (``data_dir``), how it entered its directory (``resume``, ``overwrite``), the machine it
+#: found (``runtime``: device, card, library versions; the precision that ran is compared
+#: for every cell, as ``train.precision``) and the episodes its seed's demonstrations gave
+#: (``episode_plan``). Every other field, nested ones by their dotted name, must agree.
+SEED_FREE_FIELDS = ("seed", "out", "data_dir", "resume", "overwrite", "runtime", "episode_plan")
 
 logger = logging.getLogger(__name__)
 
@@ -115,3 +126,65 @@ def check_consistent(cells: Sequence[RunResults]) -> None:
                 f"results of different {name} cannot be mixed in one table: {listing}. "
                 f"Point the command at a directory of one {name}."
             )
+
+
+def _flat(config: Any, prefix: str = "config.") -> dict[str, str]:
+    """``{dotted field: JSON spelling}`` of a stored config, :data:`SEED_FREE_FIELDS` left out."""
+    if not isinstance(config, dict):
+        return {} if config is None else {prefix.rstrip("."): json.dumps(config)}
+    out: dict[str, str] = {}
+    for key, value in config.items():
+        if prefix == "config." and key in SEED_FREE_FIELDS:
+            continue
+        if isinstance(value, dict):
+            out |= _flat(value, f"{prefix}{key}.")
+        else:
+            out[f"{prefix}{key}"] = json.dumps(value, sort_keys=True)
+    return out
+
+
+def check_seeds_alike(cells: Sequence[RunResults]) -> None:
+    """Refuses to pool the seeds of one setting (model, pretrained, task, layout, level)
+    whose stored ``config`` differs in anything but :data:`SEED_FREE_FIELDS`; names the
+    field, its values and the two files. A field one file records and the other does not
+    is a difference too.
+
+    Raises:
+        ValueError: the first differing field, in name order, of the first such pair.
+
+    Examples:
+        >>> import pathlib, tempfile
+        >>> from dipole_trl.results_schema import write_results
+        >>> root = pathlib.Path(tempfile.mkdtemp())
+        >>> row = {"split": "iid", "policy": "trained", "successes": 9, "trials": 10,
+        ...        "success_rate": 0.9}
+        >>> for seed, p in ((42, 0.2), (43, 0.1)):
+        ...     _ = write_results(root / str(seed) / "results.json", [row], model="dipole",
+        ...         task="close_box", level="L1", seed=seed, preset="quick", pretrained=None,
+        ...         config={"seed": seed, "out": f"runs/{seed}", "policy": {"dropout_p": p}})
+        >>> cells, _ = load_results(root)
+        >>> check_seeds_alike(cells)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: the seeds 42 and 43 of dipole close_box L1 cannot be pooled into one row: config.policy.dropout_p is 0.2 in .../42/results.json and 0.1 in .../43/results.json; ...
+    """
+    groups: dict[tuple, list[RunResults]] = {}
+    for c in cells:
+        groups.setdefault((c.label, c.task_name, c.level), []).append(c)
+    for (label, task, level), group in groups.items():
+        if len(group) < 2:
+            continue
+        group = sorted(group, key=lambda c: c.seed)
+        first = _flat(read_results(group[0].path).get("config"))
+        for other in group[1:]:
+            theirs = _flat(read_results(other.path).get("config"))
+            for name in sorted(first.keys() | theirs.keys()):
+                if first.get(name) != theirs.get(name):
+                    mine, its = first.get(name, "absent"), theirs.get(name, "absent")
+                    raise ValueError(
+                        f"the seeds {group[0].seed} and {other.seed} of {label} {task} {level} "
+                        f"cannot be pooled into one row: {name} is {mine} in {group[0].path} "
+                        f"and {its} in {other.path}; only the seed "
+                        f"(and {', '.join(SEED_FREE_FIELDS[1:])}) may differ. Point the "
+                        "command at cells of one setting."
+                    )
