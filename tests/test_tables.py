@@ -527,3 +527,188 @@ def test_a_preset_with_other_flags_is_another_setting(grid):
     path.write_text(json.dumps(data))
     cells, skipped = load_results(grid)
     assert [p for p, _ in skipped] == [path] and "config" in skipped[0][1]
+
+
+# ------------------------------------------------------------------ seeds pooled into one row
+T95_2 = 4.302652729749462  # Student's t, two-sided 95 %, 2 degrees of freedom (tables)
+
+
+def _suite_row(split, policy, s, n=50, masked=None):
+    return dict(
+        split=split, variant=None, masked=masked, policy=policy, successes=s, trials=n,
+        success_rate=s / n,
+    )  # fmt: skip
+
+
+def _suite_cell(root, model, task, level, trained, *, seed=42, untrained=(1, 0), blind=(3, 1),
+                **policy):  # fmt: skip
+    """One cell through the project's results writer, with a stored config as the training
+    job writes it (its own ``out``, ``data_dir`` and ``seed``)."""
+    from dipole_trl.results_schema import write_results
+
+    out = root / model / f"{task.replace('/', '-')}-{level}" / f"seed{seed}"
+    rows = [
+        _suite_row("iid", "trained", trained[0]), _suite_row("ood", "trained", trained[1]),
+        _suite_row("iid", "untrained", untrained[0]), _suite_row("ood", "untrained", untrained[1]),
+        _suite_row("iid", "blind", blind[0]), _suite_row("ood", "blind", blind[1]),
+        _suite_row("iid", "trained", trained[0] // 2, masked="rgb"),
+    ]  # fmt: skip
+    config = {
+        "policy": {"model": model, "n_obs_steps": 1, "dropout_p": 0.2, **policy},
+        "preset": "quick", "task": task, "level": level, "variant": None,
+        "out": str(out), "data_dir": str(root / "data"), "seed": seed,
+        "num_demos": 100, "num_epochs": 24, "lr": 0.001, "resume": True,
+    }  # fmt: skip
+    return write_results(
+        out / "results.json", rows, model=model, task=task, level=level, seed=seed,
+        preset="quick", pretrained=None, config=config, train={"steps": 4800, "precision": "fp32"},
+    )  # fmt: skip
+
+
+def _one_seed_grid(root):
+    for model, cb0, cb1, pt1 in [
+        ("dipole", (45, 42), (40, 35), (12, 8)),
+        ("dipole_no_dropout", (44, 40), (25, 20), (14, 9)),
+        ("rgb_resnet18", (30, 20), (12, 8), (0, 0)),
+        ("pc_dp3", (38, 30), (30, 31), (1, 0)),
+    ]:
+        _suite_cell(root, model, "close_box", "L0", cb0, blind=(5, 2))
+        _suite_cell(root, model, "close_box", "L1", cb1)
+        _suite_cell(root, model, "pick_tomato", "L1", pt1, blind=(0, 0))
+    _suite_cell(root, "pc_dp3", "metaworld/box-close", "L0", (10, 40), blind=(5, 45))
+    return root
+
+
+def _pooled_by_hand(counts):
+    """The interval of the rates module's docstring, computed here from its definition:
+    the Wilson interval of all trials (the roots of its quadratic) and the t-interval of
+    the seeds' rates, added in quadrature on each side."""
+    k = len(counts)
+    rates = [s / n for s, n in counts]
+    p = statistics.mean(rates)
+    n = k * k / sum(1 / n for _, n in counts)
+    roots = np.roots([n + Z**2, -(2 * n * p + Z**2), n * p**2])
+    w_lo, w_hi = float(min(roots.real)), float(max(roots.real))
+    h = T95_2 * statistics.stdev(rates) / np.sqrt(k)
+    return p, (max(0.0, p - np.hypot(p - w_lo, h)), min(1.0, p + np.hypot(w_hi - p, h)))
+
+
+def test_one_seed_gives_the_tables_of_before_seeds_were_pooled(tmp_path):
+    # tests/artifacts/tables_one_seed.md was written by the tables before they pooled seeds
+    from pathlib import Path
+
+    from dipole_trl.experiments.tables import build_tables
+
+    cells, skipped = load_results(_one_seed_grid(tmp_path))
+    text = render_markdown(build_tables(cells), cells, skipped, plot="tables.png")
+    expected = Path(__file__).parent / "artifacts" / "tables_one_seed.md"
+    assert text == expected.read_text()
+    assert "seeds" not in text.split("### Cross-task")[0]  # no pooled-seeds sentence
+
+
+def test_three_seeds_are_pooled_into_one_row_with_the_stated_interval(tmp_path):
+    from dipole_trl.experiments.tables import SeedsRate
+
+    iid, ood = {42: 28, 43: 19, 44: 33}, {42: 20, 43: 12, 44: 25}
+    for seed in (42, 43, 44):  # each seed: its own out, data_dir and seed in its config
+        _suite_cell(tmp_path / f"call{seed}", "dipole", "close_box", "L1", (iid[seed], ood[seed]),
+                    seed=seed)  # fmt: skip
+        _suite_cell(tmp_path / f"call{seed}", "dipole_no_dropout", "close_box", "L1", (40, 38),
+                    seed=seed)  # fmt: skip
+    cells, skipped = load_results(tmp_path)
+    assert skipped == [] and len(cells) == 6
+    tables = {t.title.split(" (")[0].split(":")[0]: t for t in build_tables(cells)}
+    # the ablation table: one row per model, one entry per (level, split): three seeds of 50
+    entry = tables["Ablation"].values[("dipole", ("L1", "iid"))]
+    assert isinstance(entry, SeedsRate)
+    assert [(seed, r.successes, r.trials) for seed, r in entry.seeds] == [
+        (42, 28, 50), (43, 19, 50), (44, 33, 50)
+    ]  # fmt: skip
+    p, (lo, hi) = _pooled_by_hand([(28, 50), (19, 50), (33, 50)])
+    assert entry.rate == pytest.approx(p) and entry.interval == pytest.approx((lo, hi))
+    assert entry.interval[0] < Rate(80, 150).interval[0]  # wider than the trials alone
+    row = next(r for r in tables["Ablation"].rows if r[0] == "dipole")
+    assert row[1] == f"{p:.2f} (seeds 42/43/44: 28/50, 19/50, 33/50) [{lo:.2f}, {hi:.2f}]"
+    # the cross-task table pools each seed's IID and OOD trials, then the seeds
+    task = tables["Cross-task"].values[("close_box", "dipole")]
+    p, (lo, hi) = _pooled_by_hand([(iid[s] + ood[s], 100) for s in (42, 43, 44)])
+    assert task.rate == pytest.approx(p) and task.interval == pytest.approx((lo, hi))
+    # seeds that agree: the t-interval of their rates is 0, the Wilson interval of all trials
+    agree = tables["Ablation"].values[("dipole_no_dropout", ("L1", "iid"))]
+    assert agree.interval == pytest.approx(wilson_interval(120, 150))
+    # blind replay is pooled per seed too, once per (task, level, seed)
+    blind = tables["Cross-task"].values[("close_box", "blind")]
+    assert [(s, r.successes, r.trials) for s, r in blind.seeds] == [(s, 4, 100) for s in iid]
+    # the document says what a pooled entry is
+    text = render_markdown(list(tables.values()), cells, [])
+    assert "mean (seeds a/b/c: successes/trials of each) [lo, hi]" in text
+    # a model whose settings ran different seeds gets a note (its seed's rate mixes cells)
+    _suite_cell(tmp_path / "call42", "dipole", "close_box", "L0", (45, 45))
+    cells, _ = load_results(tmp_path)
+    notes = build_tables(cells)[0].notes
+    assert any(n.startswith("dipole: its settings ran different seeds") and "close_box L0: 42;"
+               in n and "close_box L1: 42, 43, 44" in n for n in notes)  # fmt: skip
+
+
+def test_student_t_quantile_against_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    from dipole_trl.experiments.rates import student_t_quantile
+
+    for df in (1, 2, 3, 4, 5, 9, 30, 200):
+        assert student_t_quantile(df) == pytest.approx(stats.t.ppf(0.975, df), rel=1e-12)
+        assert student_t_quantile(df, 0.8) == pytest.approx(stats.t.ppf(0.9, df), rel=1e-12)
+    with pytest.raises(ValueError, match="df"):
+        student_t_quantile(0)
+
+
+@pytest.mark.parametrize(
+    ("field", "mine", "theirs"),
+    [("dropout_p", 0.2, 0.0), ("dropout_keep_one", None, True), ("n_obs_steps", 1, 3)],
+)
+def test_seeds_that_differ_in_more_than_the_seed_are_refused_by_name(
+    tmp_path, capsys, field, mine, theirs
+):
+    first = _suite_cell(tmp_path, "dipole", "close_box", "L1", (28, 20), seed=42,
+                        **({} if mine is None else {field: mine}))  # fmt: skip
+    _suite_cell(tmp_path, "dipole", "close_box", "L1", (19, 12), seed=43)
+    other = _suite_cell(tmp_path, "dipole", "close_box", "L1", (33, 25), seed=44, **{field: theirs})
+    cells, _ = load_results(tmp_path)
+    with pytest.raises(ValueError) as err:
+        build_tables(cells)
+    message = str(err.value)
+    assert f"config.policy.{field}" in message
+    assert str(first) in message and str(other) in message
+    if field == "n_obs_steps":  # a setting field: refused for the whole table, seeds or not
+        assert "cannot be mixed in one table: 1 in" in message
+    else:  # any other field of the config: refused where seeds are pooled
+        shown = "absent" if mine is None else json.dumps(mine)
+        assert f"config.policy.{field} is {shown} in {first} and {json.dumps(theirs)} in {other}" in (
+            message
+        )
+        assert "seeds 42 and 44 of dipole close_box L1 cannot be pooled into one row" in message
+    # the command refuses too, naming the field, and writes nothing
+    out = tmp_path / "t.md"
+    assert main([str(tmp_path), "--out", str(out)]) == 2
+    assert f"config.policy.{field}" in capsys.readouterr().err and not out.exists()
+
+
+def test_seeds_of_another_model_or_setting_are_not_compared(tmp_path):
+    # only the seeds of one (model, task, level) are pooled: other rows may differ freely
+    _suite_cell(tmp_path, "dipole", "close_box", "L1", (28, 20), seed=42)
+    _suite_cell(tmp_path, "dipole", "close_box", "L1", (19, 12), seed=43)
+    _suite_cell(tmp_path, "dipole_no_dropout", "close_box", "L1", (40, 38), dropout_p=0.0)
+    _suite_cell(tmp_path, "dipole", "close_box", "L0", (40, 38), dropout_keep_one=True)
+    cells, _ = load_results(tmp_path)
+    tables = build_tables(cells)
+    assert tables[0].values[("close_box", "dipole_no_dropout")] == Rate(78, 100)
+
+
+def test_docstring_examples_of_the_tables_modules():
+    import doctest
+    import importlib
+
+    for name in ("rates", "results", "table_entries", "table_builders", "table_rendering",
+                 "tables"):  # fmt: skip
+        module = importlib.import_module(f"dipole_trl.experiments.{name}")
+        failed, _ = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
+        assert failed == 0, name
