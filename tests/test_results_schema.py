@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -110,3 +111,38 @@ def test_the_evaluation_the_grid_and_the_tables_read_through_the_one_reader(tmp_
     assert run.seed == 7 and skipped == []
     assert len(read) == 2  # the grid's check, then the tables' directory scan
     assert json.loads((cell.directory(tmp_path) / "results.json").read_text())["rows"] == [ROW]
+
+
+def _absolute_strings(obj, where=""):
+    """Every string of a JSON value that starts with ``/``, with where it is."""
+    if isinstance(obj, dict):
+        return [s for k, v in obj.items() for s in _absolute_strings(v, f"{where}.{k}")]
+    if isinstance(obj, list):
+        return [s for i, v in enumerate(obj) for s in _absolute_strings(v, f"{where}[{i}]")]
+    return [(where, obj)] if isinstance(obj, str) and obj.startswith("/") else []
+
+
+def test_a_written_results_json_names_no_absolute_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "runs" / "grid" / "dipole" / "close_box-L1" / "seed7"
+    row = {**ROW, "videos": [str(out / "videos" / "close_box_L1_ood_none_ep000.mp4")]}
+    config = {"out": str(out), "data_dir": str(tmp_path / "runs" / "grid" / "data"), "lr": 1e-4}
+    path = write_results(out / "results.json", [row], **RUN, config=config)
+    data = read_results(path)
+    assert _absolute_strings(data) == []
+    assert data["rows"][0]["videos"] == ["videos/close_box_L1_ood_none_ep000.mp4"]
+    assert (data["config"]["out"], data["config"]["data_dir"]) == (".", "runs/grid/data")
+    assert (path.parent / data["rows"][0]["videos"][0]).parent == out / "videos"
+    assert read_run_results(path).setting == {"lr": 1e-4}
+
+
+def test_no_committed_result_holds_an_absolute_path():
+    root = Path(__file__).resolve().parents[1] / "results"
+    files = sorted(root.rglob("*.json"))
+    assert files, f"no JSON under {root}"
+    found = [
+        (str(p.relative_to(root)), where, s)
+        for p in files
+        for where, s in _absolute_strings(json.loads(p.read_text()))
+    ]
+    assert found == []

@@ -9,7 +9,9 @@ A training run's evaluation (:func:`dipole_trl.evaluation.run_suite` rows) is st
                "success_rate", ...}, ...]}
 
 * :func:`write_results` writes it (atomically), stamped with the format, the version and
-  the benchmark version of the run's task;
+  the benchmark version of the run's task, with no absolute path of the machine
+  (:func:`relative_paths`: the run's videos and ``config.out`` relative to the file's
+  directory, other paths relative to the working directory where they lie under it);
 * :func:`read_results` is the one reader: every ``results.json`` that dipole_trl reads
   goes through it, and it refuses, by name, a file that is not JSON, not an object, or of
   another format or version (:class:`ResultsError`);
@@ -47,6 +49,7 @@ __all__ = [
     "RunResults",
     "read_results",
     "read_run_results",
+    "relative_paths",
     "task_name",
     "write_results",
 ]
@@ -145,6 +148,8 @@ def write_results(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], **
     """Writes ``results.json``: the run's description (``run``: model, task, level, seed,
     preset, config, train summary, ...) and its ``rows``, atomically. The benchmark
     version is that of ``run["task"]``'s suite (the tabletop's without a known task).
+    Every absolute path in the payload is stored relative (:func:`relative_paths`), so
+    that a committed ``results.json`` names nothing of the machine that made it.
 
     Raises:
         TypeError: the payload is not JSON (nothing is written).
@@ -157,10 +162,42 @@ def write_results(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], **
         **run,
         "rows": list(rows),
     }
+    payload = relative_paths(payload, Path(path).absolute().parent)
     json.dumps(payload)  # refuse what is not JSON before touching the file
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, payload)
     return Path(path)
+
+
+def relative_paths(obj: Any, directory: str | os.PathLike, cwd: str | os.PathLike | None = None) -> Any:
+    """``obj`` (JSON values) with every absolute path made relative: a path under
+    ``directory`` (the ``results.json``'s, i.e. the run directory: its videos, ``config.out``)
+    relative to it, another under ``cwd`` (default: the working directory) relative to that
+    (as the user typed ``--data-dir runs/data``), any other as given. A path is a string
+    that starts with ``/``; nothing else is touched.
+
+    Examples:
+        >>> relative_paths({"out": "/r/run", "videos": ["/r/run/videos/ep1.mp4"],
+        ...                 "data_dir": "/r/data", "other": "/elsewhere", "task": "close_box"},
+        ...                "/r/run", cwd="/r")
+        {'out': '.', 'videos': ['videos/ep1.mp4'], 'data_dir': 'data', 'other': '/elsewhere', 'task': 'close_box'}
+    """
+    bases = [os.path.normpath(os.fspath(directory))]
+    bases.append(os.path.normpath(os.fspath(os.getcwd() if cwd is None else cwd)))
+
+    def convert(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: convert(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [convert(v) for v in value]
+        if isinstance(value, str) and value.startswith("/"):
+            norm = os.path.normpath(value)
+            for base in bases:
+                if base != "/" and os.path.commonpath([norm, base]) == base:
+                    return Path(os.path.relpath(norm, base)).as_posix()
+        return value
+
+    return convert(obj)
 
 
 def read_results(path: str | os.PathLike) -> dict[str, Any]:
