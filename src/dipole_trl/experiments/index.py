@@ -210,7 +210,7 @@ def render_index(root: str | os.PathLike, base: str | os.PathLike | None = None)
     base = Path(root if base is None else base)
     grids = find_grids(root)
     head = ["suite", "version", "grid", "models", "tasks", "levels", "seeds", "cells",
-            "preset", "trials a row", "files"]
+            "preset", "trials a row", "links"]
     lines = [
         "# Results",
         "",
@@ -246,7 +246,7 @@ def render_index(root: str | os.PathLike, base: str | os.PathLike | None = None)
         lines.append("| " + " | ".join(row) + " |")
     combined = [g for g in grids if g.version == ""]
     if combined:
-        lines += ["", "Tables over several grids:", "", "| suite | tables | grids | files |",
+        lines += ["", "Tables over several grids:", "", "| suite | tables | grids | links |",
                   "|---|---|---|---|"]
         for g in combined:
             sources = ", ".join(f"`{s}`" for s in g.sources)
@@ -254,12 +254,13 @@ def render_index(root: str | os.PathLike, base: str | os.PathLike | None = None)
                 f"| {g.suite} | [`{g.name}`]({_rel(g.path, base)}/) | {sources} | {_links(g, base)} |"
             )
     if others:
-        lines += ["", "Directories without a `results.json`:", "", "| suite | version | directory | files |",
-                  "|---|---|---|---|"]
+        lines += ["", "Directories without a `results.json` (rows of another kind):", "",
+                  "| suite | version | directory | files | links |", "|---|---|---|---|---|"]
         for g in others:
             files = sum(1 for p in g.path.rglob("*") if p.is_file())
             lines.append(
-                f"| {g.suite} | v{g.version} | [`{g.name}`]({_rel(g.path, base)}/) | {files} |"
+                f"| {g.suite} | v{g.version} | [`{g.name}`]({_rel(g.path, base)}/) | {files} "
+                f"| {_links(g, base)} |"
             )
     return "\n".join(lines) + "\n"
 
