@@ -33,8 +33,9 @@ def test_the_index_lists_each_grid_and_a_cell_added_shows_up(tmp_path):
     _cell(tmp_path, "close_box_L1", "dipole")
     (tmp_path / "tabletop" / "v3" / "close_box_L1" / "tables.md").write_text("# tables\n")
     (row,) = _index_rows(render_index(tmp_path))
-    assert row.startswith("| tabletop | v3 | [`close_box_L1`](tabletop/v3/close_box_L1/) | `dipole` |")
-    assert "| 1 | `quick` | 50; baselines 20 | [tables](tabletop/v3/close_box_L1/tables.md) |" in row
+    grid = "tabletop/v3/close_box_L1"
+    assert row.startswith(f"| tabletop | v3 | [`close_box_L1`]({grid}/) | `dipole` |")
+    assert f"| 1 | `quick` | 50; baselines 20 | [tables]({grid}/tables.md) |" in row
 
     _cell(tmp_path, "close_box_L1", "pc_dp3", seed=7)
     (grid,) = find_grids(tmp_path)

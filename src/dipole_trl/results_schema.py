@@ -169,7 +169,9 @@ def write_results(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], **
     return Path(path)
 
 
-def relative_paths(obj: Any, directory: str | os.PathLike, cwd: str | os.PathLike | None = None) -> Any:
+def relative_paths(
+    obj: Any, directory: str | os.PathLike, cwd: str | os.PathLike | None = None
+) -> Any:
     """``obj`` (JSON values) with every absolute path made relative: a path under
     ``directory`` (the ``results.json``'s, i.e. the run directory: its videos, ``config.out``)
     relative to it, another under ``cwd`` (default: the working directory) relative to that
@@ -177,10 +179,14 @@ def relative_paths(obj: Any, directory: str | os.PathLike, cwd: str | os.PathLik
     that starts with ``/``; nothing else is touched.
 
     Examples:
-        >>> relative_paths({"out": "/r/run", "videos": ["/r/run/videos/ep1.mp4"],
-        ...                 "data_dir": "/r/data", "other": "/elsewhere", "task": "close_box"},
-        ...                "/r/run", cwd="/r")
-        {'out': '.', 'videos': ['videos/ep1.mp4'], 'data_dir': 'data', 'other': '/elsewhere', 'task': 'close_box'}
+        >>> stored = relative_paths(
+        ...     {"out": "/r/run", "videos": ["/r/run/videos/ep1.mp4"], "data_dir": "/r/data",
+        ...      "other": "/elsewhere", "task": "close_box"},
+        ...     "/r/run", cwd="/r")
+        >>> stored["out"], stored["videos"], stored["data_dir"]
+        ('.', ['videos/ep1.mp4'], 'data')
+        >>> stored["other"], stored["task"]
+        ('/elsewhere', 'close_box')
     """
     bases = [os.path.normpath(os.fspath(directory))]
     bases.append(os.path.normpath(os.fspath(os.getcwd() if cwd is None else cwd)))

@@ -250,9 +250,8 @@ def render_index(root: str | os.PathLike, base: str | os.PathLike | None = None)
                   "|---|---|---|---|"]
         for g in combined:
             sources = ", ".join(f"`{s}`" for s in g.sources)
-            lines.append(
-                f"| {g.suite} | [`{g.name}`]({_rel(g.path, base)}/) | {sources} | {_links(g, base)} |"
-            )
+            link = f"[`{g.name}`]({_rel(g.path, base)}/)"
+            lines.append(f"| {g.suite} | {link} | {sources} | {_links(g, base)} |")
     if others:
         lines += ["", "Directories without a `results.json` (rows of another kind):", "",
                   "| suite | version | directory | files | links |", "|---|---|---|---|---|"]
