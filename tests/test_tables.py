@@ -712,3 +712,19 @@ def test_docstring_examples_of_the_tables_modules():
         module = importlib.import_module(f"dipole_trl.experiments.{name}")
         failed, _ = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
         assert failed == 0, name
+
+
+def test_a_libero_task_reads_the_papers_row_of_its_task(tmp_path):
+    """The paper's pick tasks are LIBERO-Object's: a LIBERO row shows the paper's figures
+    of that task (Table 1, orientation only), and no average of the paper's six tasks."""
+    from dipole_trl.experiments.paper import PAPER_CROSS_TASK
+
+    _write(tmp_path, "dipole", "libero/alphabet_soup", "L0", (40, 2), blind=(45, 1))
+    _write(tmp_path, "pc_dp3", "libero/alphabet_soup", "L0", (30, 0), blind=(45, 1))
+    tables, cells, _ = _tables(tmp_path)
+    t = tables["Cross-task"]
+    row = next(r for r in t.rows if r[0] == "libero/alphabet_soup")
+    expected = PAPER_CROSS_TASK["pick_soup"]
+    assert row[-1] == f"DIPOLE {expected['dipole']:.2f} · PointCloud_DP3 {expected['pc_dp3']:.2f}"
+    assert t.values[("libero/alphabet_soup", "blind")] == Rate(46, 100)
+    assert t.rows[-1][-1] == "—"  # the paper's mean is over its own six tasks

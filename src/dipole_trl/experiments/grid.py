@@ -14,7 +14,7 @@ Usage::
     python -m dipole_trl.experiments.grid ... --out runs/grid -- --eval-trials 50 --num-epochs 40
 
     # then the paper's tables from the cells' results.json
-    python -m dipole_trl.experiments.tables runs/grid --out docs/grid_tables.md
+    python -m dipole_trl.experiments.tables runs/grid --out runs/grid/tables.md
 
 Each cell runs ``sys.executable -m dipole_trl.train --preset P --model M --task T
 --level L --seed S --out DIR/<model>/<task>-<level>/seed<S> --data-dir DIR/data --resume

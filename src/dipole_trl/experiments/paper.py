@@ -27,6 +27,8 @@ __all__ = [
     "PAPER_EMERGENCE",
     "PAPER_ABLATION",
     "DP3_METAWORLD",
+    "PAPER_ROW_OF",
+    "paper_row",
 ]
 
 #: the paper's column names (each model's ``display_name`` in :mod:`dipole_trl.configs.encoders`)
@@ -41,6 +43,26 @@ PAPER_TASK_NAMES = {
     "pick_juice": "OrangeJuice",
     "pick_tomato": "Tomato",
 }
+
+#: The paper's four pick tasks are LIBERO-Object's (run there through RoboVerse): a row of
+#: the LIBERO suite reads the paper's row of its task, as the tabletop's pick tasks do.
+PAPER_ROW_OF = {
+    "libero/alphabet_soup": "pick_soup",
+    "libero/butter": "pick_butter",
+    "libero/orange_juice": "pick_juice",
+    "libero/tomato_sauce": "pick_tomato",
+}
+
+
+def paper_row(name: str) -> str:
+    """The key of the paper's tables for one of our task (or level) names.
+
+    Examples:
+        >>> paper_row("libero/tomato_sauce"), paper_row("pick_tomato"), paper_row("L1")
+        ('pick_tomato', 'pick_tomato', 'L1')
+    """
+    return PAPER_ROW_OF.get(name, name)
+
 
 _MODELS_T1 = (
     "dipole",

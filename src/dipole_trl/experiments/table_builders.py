@@ -32,6 +32,7 @@ from dipole_trl.experiments.paper import (
     PAPER_CROSS_TASK,
     PAPER_DISPERSION,
     PAPER_EMERGENCE,
+    paper_row,
 )
 from dipole_trl.experiments.rates import coefficient_of_variation
 from dipole_trl.experiments.results import check_consistent, check_seeds_alike
@@ -111,7 +112,7 @@ def _grouped_table(
             row.append(entry_text(rate))
             untrained.append(entry_text(pool_rows(own_rows(mine, "untrained"))))
         blind = table.values[(group, "blind")] = blind_rate(of_group)
-        row += [entry_text(blind), _paper_line(paper, group, models)]
+        row += [entry_text(blind), _paper_line(paper, paper_row(group), models)]
         table.rows += [row, untrained + ["", ""]]
     return table, models
 
@@ -236,7 +237,7 @@ def emergence(cells: Sequence[RunResults], threshold: float) -> ResultTable:
             continue
         dipole = pool_rows(own_rows([c for c in here if c.label == "dipole"], "trained"))
         table.values[((task, level), "dipole")] = dipole
-        paper = PAPER_EMERGENCE.get((task, level))
+        paper = PAPER_EMERGENCE.get((paper_row(task), level))
         line = (
             " · ".join(f"{display_name(m)} {v:.2f}" for m, v in paper.items())
             if paper
