@@ -70,7 +70,12 @@ FORBIDDEN: dict[str, set[str]] = {
 #: ``(importer, imported)`` pairs allowed upward, each for a reason said here (none today).
 TYPE_ONLY: set[tuple[str, str]] = set()
 #: What the configuration layer may import from outside the standard library: nothing.
-TORCH_FREE = ("dipole_trl.configs.encoders", "dipole_trl.configs.policy", "dipole_trl.configs.run")
+TORCH_FREE = (
+    "dipole_trl.configs.encoders",
+    "dipole_trl.configs.parts",
+    "dipole_trl.configs.policy",
+    "dipole_trl.configs.run",
+)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,10 @@ starts at the oldest observed step, and executes the ``Ta`` actions from the cur
 step on (``"action_chunk"``); the evaluation's lockstep loop (or, with
 ``evaluate(..., loop="collector")``, :class:`torchrl.modules.MultiStepActorWrapper`) feeds
 them to the environment one per step and calls the policy again when they run out.
+
+Kept whole: :class:`DiffusionPolicy` is one object (its keys, normalization, input checks,
+masking, training forward and sampling share its state), and :func:`make_policy` is the
+few lines that assemble it; apart they would each read the other's internals.
 """
 
 from __future__ import annotations

@@ -5,8 +5,9 @@ Every model shares the proprioception MLP and the diffusion head (their options 
 observation encoder. A model's class holds only that encoder's own options, with the
 paper's Table S1 values as its defaults, and says in class attributes what the model is
 made of (its parts), its display name (the paper's column) and its place in the result
-tables. Options are grouped by the part that has them (``ResNetImage``, ``DepthImage``,
-``PointNet``, ``Dropout``, ``Attention``); a model is the parts it inherits. Its network
+tables. Options are grouped by the part that has them (:mod:`dipole_trl.configs.parts`:
+``ResNetImage``, ``DepthImage``, ``PointNet``, ``Dropout``, ``Attention``); a model is the
+parts it inherits. Its network
 is built by the builder registered for its class beside the networks
 (:func:`dipole_trl.modules.builders.encoder_builder`). This module imports no torch.
 
@@ -47,17 +48,26 @@ Examples:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from importlib.metadata import entry_points
 from typing import Any, ClassVar, Literal, TypeVar
 
 from dipole_trl.configs.errors import ConfigError
+from dipole_trl.configs.parts import (
+    CHECKS,
+    Attention,
+    DepthImage,
+    Dropout,
+    PointNet,
+    ResNetImage,
+    SpUNetConfig,
+    ViTConfig,
+)
 
 __all__ = [
     "ENTRY_POINT_GROUP",
-    "LEGACY_MODEL_FIELDS",
     "MODEL_NAMES",
     "EncoderConfig",
     "ModelName",
@@ -71,45 +81,6 @@ __all__ = [
 
 #: A ``make_policy`` name: one of :func:`model_names`.
 ModelName = str
-Granularity = Literal["step", "sample"]
-ViTConfig = Literal["base", "cpu"]
-SpUNetConfig = Literal["ponderv2", "cpu"]
-
-#: The model-dependent fields of the flat configs that checkpoints and ``results.json``
-#: files written before the model classes hold (``None`` where the model lacked one).
-LEGACY_MODEL_FIELDS: tuple[str, ...] = (
-    "rgb_in_channels", "crop_size", "rgb_pool", "point_feature_dim", "max_depth",
-    "vit_config", "spunet_config", "voxel_size", "dropout_p", "dropout_granularity",
-    "dropout_keep_one", "fusion_dim", "num_heads",
-)  # fmt: skip
-
-
-def _positive_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
-
-
-def _length(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
-
-
-#: What each option accepts: ``field -> (test, what is expected)``; one table for all models.
-_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "rgb_in_channels": (_positive_int, "an integer >= 1"),
-    "crop_size": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-                  "0 (no crop) or an integer >= 1"),
-    "rgb_pool": (lambda v: v in ("avg", "spatial_softmax"), "'avg' (the paper) or 'spatial_softmax'"),
-    "point_feature_dim": (_positive_int, "an integer >= 1"),
-    "max_depth": (_length, "a length > 0 (metres)"),
-    "vit_config": (lambda v: v in ViTConfig.__args__, f"one of {ViTConfig.__args__}"),
-    "spunet_config": (lambda v: v in SpUNetConfig.__args__, f"one of {SpUNetConfig.__args__}"),
-    "voxel_size": (_length, "a length > 0 (metres)"),
-    "dropout_p": (lambda v: isinstance(v, (int, float)) and 0.0 <= float(v) < 1.0,
-                  "a probability in [0, 1)"),
-    "dropout_granularity": (lambda v: v in Granularity.__args__, f"one of {Granularity.__args__}"),
-    "dropout_keep_one": (lambda v: v in (True, False), "a bool"),
-    "fusion_dim": (_positive_int, "an integer >= 1"),
-    "num_heads": (_positive_int, "an integer >= 1"),
-}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -152,7 +123,7 @@ class EncoderConfig:
                     f"{f.name}: got {value!r}, but the {self.name!r} model fixes it at "
                     f"{self.fixed[f.name]!r}"
                 )
-            test, expected = _CHECKS.get(f.name, (lambda v: True, ""))
+            test, expected = CHECKS.get(f.name, (lambda v: True, ""))
             if not test(value):
                 raise ConfigError(f"{f.name}: got {value!r}, expected {expected}")
         heads, width = getattr(self, "num_heads", None), getattr(self, "fusion_dim", None)
@@ -167,55 +138,6 @@ class EncoderConfig:
     def to_dict(self) -> dict[str, Any]:
         """The options, JSON-safe (tuples become lists)."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
-
-
-# ----------------------------------------------------------------------------- the parts
-# Table S1's values, each written once, on the part that has it
-@dataclass(frozen=True)
-class Crop:
-    crop_size: int = 0
-    """Diffusion Policy's augmentation, a random ``crop_size`` square of each frame in
-    training and the centred one at inference (``modules/crop.py``); 0: no crop (the
-    paper is silent on augmentation)."""
-
-
-@dataclass(frozen=True)
-class ResNetImage(Crop):
-    rgb_in_channels: int = 3
-    """Input channels of the GroupNorm ResNet-18."""
-    rgb_pool: Literal["avg", "spatial_softmax"] = "avg"
-    """``"avg"``, the paper's global average pooling, or ``"spatial_softmax"``, Diffusion
-    Policy's 32 keypoints."""
-
-
-@dataclass(frozen=True)
-class DepthImage(Crop):
-    max_depth: float = 3.0
-    """Metres mapped to +1 by the depth normalization."""
-
-
-@dataclass(frozen=True)
-class PointNet:
-    point_feature_dim: int = 128
-    """The point encoder's output (DIPOLE's PointNet; DP3's is 64)."""
-
-
-@dataclass(frozen=True)
-class Dropout:
-    dropout_p: float = 0.2
-    """Probability of masking each of RGB / point cloud (Algorithm 1)."""
-    dropout_granularity: Granularity = "step"
-    """``"step"``, one draw per batch (Algorithm 1), or ``"sample"``, one per element."""
-    dropout_keep_one: bool = False
-    """Never mask both modalities in one draw (False: Eq. 2 allows it)."""
-
-
-@dataclass(frozen=True)
-class Attention:
-    fusion_dim: int = 256
-    """Shared latent width of the cross-attention."""
-    num_heads: int = 8
-    """Attention heads; divides ``fusion_dim``."""
 
 
 # ----------------------------------------------------------------------------- the registry

@@ -41,7 +41,6 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Literal, NamedTuple, get_args
 
 from dipole_trl.configs.encoders import (
-    LEGACY_MODEL_FIELDS,
     MODEL_NAMES,
     DipoleConfig,
     EncoderConfig,
@@ -62,6 +61,13 @@ from dipole_trl.keys import (
 __all__ = ["DataWindow", "ModelName", "MODEL_NAMES", "PolicyConfig", "ConfigError"]
 
 SamplerName = Literal["ddpm", "ddim"]
+#: The model-dependent fields of the flat configs that checkpoints and ``results.json``
+#: files written before the model classes hold (``None`` where the model lacked one).
+LEGACY_MODEL_FIELDS: tuple[str, ...] = (
+    "rgb_in_channels", "crop_size", "rgb_pool", "point_feature_dim", "max_depth",
+    "vit_config", "spunet_config", "voxel_size", "dropout_p", "dropout_granularity",
+    "dropout_keep_one", "fusion_dim", "num_heads",
+)  # fmt: skip
 
 
 class DataWindow(NamedTuple):
