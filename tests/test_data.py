@@ -633,13 +633,26 @@ def test_a_restarted_writer_removes_the_temporaries_of_a_killed_one(tmp_path):
     assert not list(root.rglob("*.tmp"))
 
 
-def test_storage_docstring_example_runs():
+@pytest.mark.parametrize("module", ["storage", "buffer", "prefetch"])
+def test_docstring_examples_run(module):
     import doctest
+    import importlib
 
-    import dipole_trl.data.storage
-
-    failed, attempted = doctest.testmod(dipole_trl.data.storage)
+    mod = importlib.import_module(f"dipole_trl.data.{module}")
+    failed, attempted = doctest.testmod(mod)
     assert attempted > 0 and failed == 0
+
+
+def test_a_prefetch_error_is_raised_by_get_and_ends_the_stream():
+    from dipole_trl.data.prefetch import Prefetcher
+
+    def draw():
+        raise OSError("disk gone")
+
+    p = Prefetcher(draw, 2)
+    with pytest.raises(OSError, match="disk gone"):
+        p.get()
+    assert p.stopped
 
 
 def test_stored_demonstrations_carry_trajectory_markers_for_a_stock_slice_sampler(tmp_path):

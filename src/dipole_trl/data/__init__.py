@@ -38,14 +38,9 @@ Importing Diffusion Policy / DP3 zarr stores::
 
 import importlib
 
-from dipole_trl.data.buffer import (
-    DemonstrationBuffer,
-    WindowSampler,
-    WindowStorage,
-    load_demonstrations,
-    split_episodes,
-)
+from dipole_trl.data.buffer import DemonstrationBuffer, load_demonstrations, split_episodes
 from dipole_trl.data.metadata import SCHEMA_VERSION, read_metadata
+from dipole_trl.data.windows import WindowSampler, WindowStorage
 from dipole_trl.data.writer import DemonstrationWriter
 
 __all__ = [

@@ -1,34 +1,24 @@
 """Reading demonstrations: a TorchRL replay buffer of Diffusion Policy windows.
 
-Timing of one sample (``n_obs_steps = To = 2``, ``horizon = T = 8``, current step ``t``)::
-
-    step       t-1   t    t+1  t+2  t+3  t+4  t+5  t+6
-    obs        [o    o]                                   -> [B, To, ...]
-    action     [a    a    a    a    a    a    a    a]     -> [B, T, Da]
-    executed         [a    a    a    a]                   (n_action_steps = Ta = 4)
-
-Windows never cross an episode. Window starts run from ``-(To - 1)`` to
-``L - T + pad_after`` (``pad_after = Ta - 1``; Diffusion Policy's ``SequenceSampler``
-with ``pad_before = To - 1``, ``pad_after = Ta - 1``): a slot before the first step
-repeats the first frame, a slot after the last step repeats the last frame, and
-``ACTION_PAD_KEY`` (bool ``[B, T]``) is True on those slots.
+:class:`DemonstrationBuffer` maps a dataset directory read-only and samples windows of it
+through a :class:`~dipole_trl.data.windows.WindowSampler` and a
+:class:`~dipole_trl.data.windows.WindowStorage` (``windows.py`` draws a window's timing
+and padding); :func:`load_demonstrations` opens one for a train / validation split of
+the episodes (:func:`split_episodes`).
 """
 
 from __future__ import annotations
 
 import os
-import queue
-import threading
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import LazyMemmapStorage, TensorDictReplayBuffer
-from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 from torchrl.envs.transforms import Transform
 
@@ -38,8 +28,10 @@ from dipole_trl.data.metadata import (
     name_key,
     read_metadata,
 )
+from dipole_trl.data.prefetch import Prefetcher
 from dipole_trl.data.storage import DatasetError, check_storage, map_storage
-from dipole_trl.keys import ACTION_KEY, ACTION_PAD_KEY, OBS_KEY
+from dipole_trl.data.windows import WindowSampler, WindowStorage
+from dipole_trl.keys import ACTION_KEY, OBS_KEY
 
 __all__ = [
     "WindowSampler",
@@ -72,180 +64,6 @@ def split_episodes(
         np.random.default_rng(seed).choice(num_episodes, size=n_val, replace=False).tolist()
     )
     return [i for i in ids if i not in set(val)], val
-
-
-class WindowSampler(Sampler):
-    """Samples Diffusion Policy windows: ``[B, T]`` storage indices, clamped to episodes.
-
-    TorchRL's ``SliceSampler`` falls short here: it never pads before a window (Diffusion
-    Policy repeats the first frame for the ``To - 1`` history slots), ``span=int`` fails
-    on episodes of different lengths, and its ``_finalize_index`` reads whole rows, images
-    included, to find done flags (about half the throughput). This sampler precomputes
-    every window of the chosen episodes from ``episode_ends`` and clamps indices instead.
-
-    Args:
-        episode_ends: cumulative episode ends in the storage (``metadata["episode_ends"]``).
-
-    Keyword Args:
-        horizon: ``T``, steps per window.
-        n_obs_steps: ``To``; sets ``pad_before = To - 1``.
-        n_action_steps: ``Ta``; sets ``pad_after = Ta - 1`` (default ``T - To``, i.e. every
-            step of an episode is the current step of a window).
-        episodes: episode ids to sample from (default: all).
-        pad_key: info entry of the action pad mask (the replay buffer writes it into the
-            sample).
-        with_replacement: ``False`` walks a fresh random permutation of all windows per epoch
-            (like a shuffled DataLoader); ``True`` draws windows independently.
-        seed: seeds the sampler's generator.
-    """
-
-    def __init__(
-        self,
-        episode_ends: Sequence[int],
-        *,
-        horizon: int,
-        n_obs_steps: int = 1,
-        n_action_steps: int | None = None,
-        episodes: Sequence[int] | None = None,
-        pad_key: NestedKey = ACTION_PAD_KEY,
-        with_replacement: bool = False,
-        seed: int | None = None,
-    ) -> None:
-        super().__init__()
-        if horizon < 1 or not 1 <= n_obs_steps <= horizon:
-            raise ValueError(
-                f"horizon / n_obs_steps: got {horizon} / {n_obs_steps}, expected 1 <= n_obs_steps <= horizon"
-            )
-        n_action_steps = horizon - n_obs_steps + 1 if n_action_steps is None else n_action_steps
-        if not 1 <= n_action_steps <= horizon - n_obs_steps + 1:
-            raise ValueError(
-                f"n_action_steps: got {n_action_steps}, expected 1..{horizon - n_obs_steps + 1} "
-                f"(horizon {horizon} - n_obs_steps {n_obs_steps} + 1)"
-            )
-        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
-        self.pad_before, self.pad_after = n_obs_steps - 1, n_action_steps - 1
-        self.pad_key = pad_key
-        self.with_replacement = with_replacement
-        ends = torch.as_tensor(list(episode_ends), dtype=torch.long)
-        starts = torch.cat([torch.zeros(1, dtype=torch.long), ends[:-1]])
-        episodes = list(range(len(ends))) if episodes is None else list(episodes)
-        ep_start, ep_len, offset = [], [], []
-        for e in episodes:
-            if not 0 <= e < len(ends):
-                raise IndexError(
-                    f"episodes: id {e} out of range, the dataset has {len(ends)} episodes"
-                )
-            length = int(ends[e] - starts[e])
-            first, last = -self.pad_before, length - horizon + self.pad_after
-            n = max(0, last - first + 1)
-            ep_start.append(torch.full((n,), int(starts[e])))
-            ep_len.append(torch.full((n,), length))
-            offset.append(torch.arange(first, first + n))
-        self.episodes = episodes
-        self._ep_start = torch.cat(ep_start) if ep_start else torch.zeros(0, dtype=torch.long)
-        self._ep_len = torch.cat(ep_len) if ep_len else torch.zeros(0, dtype=torch.long)
-        self._offset = torch.cat(offset) if offset else torch.zeros(0, dtype=torch.long)
-        self._arange = torch.arange(horizon)
-        self._generator = torch.Generator()
-        self._generator.manual_seed(int(torch.randint(2**62, ()).item()) if seed is None else seed)
-        self._perm = torch.zeros(0, dtype=torch.long)
-        self._cursor = 0
-
-    def __len__(self) -> int:
-        """Number of distinct windows."""
-        return int(self._offset.numel())
-
-    def window(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Storage indices ``[R, T]`` and pad mask ``[R, T]`` of window ids ``rows [R]``."""
-        rel = self._offset[rows, None] + self._arange
-        length = self._ep_len[rows, None]
-        pad = (rel < 0) | (rel >= length)
-        index = self._ep_start[rows, None] + torch.minimum(rel.clamp(min=0), length - 1)
-        return index, pad
-
-    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
-        if len(self) == 0:
-            raise RuntimeError(
-                f"WindowSampler: no window of horizon {self.horizon} fits the {len(self.episodes)} "
-                "selected episodes (too short or none)"
-            )
-        if self.with_replacement:
-            rows = torch.randint(len(self), (batch_size,), generator=self._generator)
-        else:
-            parts, need = [], batch_size
-            while need > 0:
-                if self._cursor >= self._perm.numel():
-                    self._perm = torch.randperm(len(self), generator=self._generator)
-                    self._cursor = 0
-                take = self._perm[self._cursor : self._cursor + need]
-                self._cursor += take.numel()
-                need -= take.numel()
-                parts.append(take)
-            rows = torch.cat(parts)
-        index, pad = self.window(rows)
-        return index, {self.pad_key: pad}
-
-    def _empty(self) -> None:
-        self._cursor = self._perm.numel()
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "generator": self._generator.get_state(),
-            "perm": self._perm,
-            "cursor": self._cursor,
-        }
-
-    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
-        # a CPU byte tensor and CPU indices, wherever the state was loaded to
-        self._generator.set_state(state_dict["generator"].detach().to("cpu", torch.uint8))
-        self._perm = state_dict["perm"].detach().to("cpu", torch.long)
-        self._cursor = int(state_dict["cursor"])
-
-    def dumps(self, path) -> None:
-        path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        torch.save(self.state_dict(), path / "sampler_state.pt")
-
-    def loads(self, path) -> None:
-        self.load_state_dict(torch.load(Path(path) / "sampler_state.pt"))
-
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(windows={len(self)}, episodes={len(self.episodes)}, "
-            f"horizon={self.horizon}, n_obs_steps={self.n_obs_steps}, n_action_steps={self.n_action_steps})"
-        )
-
-
-class WindowStorage(LazyMemmapStorage):
-    """``LazyMemmapStorage`` that answers a ``[B, T]`` window index with only what is needed.
-
-    Observation keys are read at the first ``To`` columns (``[B, To, ...]``), chunk keys
-    (the action) at all ``T`` (``[B, T, ...]``); other keys are not read. A stock storage
-    would read every key at ``[B, T]``: with ``T = 16, To = 2`` eight times the image bytes.
-    Any other index (int, slice, 1-D) reads whole steps as usual.
-    """
-
-    def __init__(
-        self,
-        *args,
-        n_obs_steps: int = 1,
-        obs_keys: Sequence[NestedKey] = (),
-        chunk_keys: Sequence[NestedKey] = (ACTION_KEY,),
-        **kwargs,
-    ) -> None:
-        super().__init__(*args, **kwargs)
-        self.n_obs_steps = n_obs_steps
-        self.obs_keys = list(obs_keys)
-        self.chunk_keys = list(chunk_keys)
-
-    def get(self, index):
-        if isinstance(index, torch.Tensor) and index.ndim == 2:
-            store = self._storage
-            obs_index = index[:, : self.n_obs_steps]
-            out = {k: store.get(k)[obs_index] for k in self.obs_keys}
-            out.update({k: store.get(k)[index] for k in self.chunk_keys})
-            return TensorDict(out, [index.shape[0]])
-        return super().get(index)
 
 
 class DemonstrationBuffer(TensorDictReplayBuffer):
@@ -367,9 +185,7 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
             with_replacement=with_replacement,
             seed=seed,
         )
-        # Our own prefetch, not TorchRL's: its `prefetch` threads race for the sampler (the
-        # order is kept only with one) and leave it ahead of the batches returned by the
-        # queued ones, so that a checkpoint of the sampler would skip them on resume.
+        # Our own prefetch, not TorchRL's (prefetch.py says why).
         if prefetch and batch_size is None:
             raise ValueError("prefetch: needs a batch_size, the size of the batches prepared")
         super().__init__(
@@ -387,9 +203,7 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
         self.pin_prefetched = (
             self._ahead > 0 and self._target is not None and (self._target.type == "cuda")
         )
-        self._queue: queue.Queue | None = None
-        self._stop: threading.Event | None = None
-        self._thread: threading.Thread | None = None
+        self._prefetcher: Prefetcher | None = None
         self._stream_state: dict[str, Any] | None = None  # after the last batch returned
 
     # ------------------------------------------------------------------ sampling stream
@@ -406,52 +220,32 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
                 f"info or options; got batch_size={batch_size}, return_info={return_info}, "
                 f"{sorted(kwargs)}"
             )
-        if self._thread is None:
-            self._start_prefetch()
-        item = self._queue.get()
-        if isinstance(item, BaseException):
-            self._stop_prefetch()
-            raise item
-        batch, self._stream_state = item
+        if self._prefetcher is None:
+            self._stream_state = self.sampler.state_dict()
+            self._prefetcher = Prefetcher(self._draw, self._ahead)
+        try:
+            batch, self._stream_state = self._prefetcher.get()
+        except BaseException:
+            if self._prefetcher.stopped:  # the thread's error: the stream ended with it
+                self._prefetcher = None
+            raise
         if self._target is None or batch.device == self._target:
             return batch
         return batch.to(self._target, non_blocking=self.pin_prefetched)
 
-    def _start_prefetch(self) -> None:
-        self._stream_state = self.sampler.state_dict()
-        self._queue, self._stop = queue.Queue(maxsize=self._ahead), threading.Event()
-        self._thread = threading.Thread(
-            target=self._produce, args=(self._queue, self._stop), daemon=True, name="prefetch"
-        )
-        self._thread.start()
-
-    def _produce(self, out: queue.Queue, stop: threading.Event) -> None:
-        """The prefetch thread: batch after batch, each with the sampler's state after it."""
-        while not stop.is_set():
-            try:
-                batch = TensorDictReplayBuffer.sample(self)
-                # a snapshot: the sampler replaces its permutation, it never edits it
-                state = self.sampler.state_dict()
-                if self.pin_prefetched:
-                    batch = batch.pin_memory()
-                item = (batch, state)
-            except BaseException as err:  # handed to the consumer, raised there
-                item = err
-            while not stop.is_set():
-                try:
-                    out.put(item, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            if isinstance(item, BaseException):
-                return
+    def _draw(self) -> tuple[TensorDictBase, dict[str, Any]]:
+        """One prefetched batch and the sampler's state after it (in the prefetch thread)."""
+        batch = TensorDictReplayBuffer.sample(self)
+        # a snapshot: the sampler replaces its permutation, it never edits it
+        state = self.sampler.state_dict()
+        if self.pin_prefetched:
+            batch = batch.pin_memory()
+        return batch, state
 
     def _stop_prefetch(self) -> None:
-        if self._thread is None:
-            return
-        self._stop.set()
-        self._thread.join()
-        self._queue = self._stop = self._thread = None
+        if self._prefetcher is not None:
+            self._prefetcher.stop()
+            self._prefetcher = None
 
     def shutdown(self, timeout: float | None = None) -> None:
         self._stop_prefetch()
@@ -464,7 +258,7 @@ class DemonstrationBuffer(TensorDictReplayBuffer):
         :class:`WindowSampler`'s state, as of the last batch ``sample()`` returned, not
         as of the last one prefetched. A checkpoint stores it and resumes exactly.
         """
-        if self._thread is not None:
+        if self._prefetcher is not None:
             return self._stream_state
         return self.sampler.state_dict()
 
