@@ -3,9 +3,11 @@
 * :func:`import_zarr` (``zarr.py``): Diffusion Policy / DP3 zarr stores,
   ``python -m dipole_trl.data.import_zarr SRC DST``.
 * :func:`import_robomimic` (``robomimic.py``): ``python -m dipole_trl.data.import_robomimic
-  SRC.hdf5 DST [--cameras agentview] [--proprio robot0_eef_pos,...]``.
+  SRC.hdf5 DST [--cameras agentview] [--proprio robot0_eef_pos,...]``; the HDF5 file is
+  read and checked by ``robomimic_layout.py``.
 * :func:`import_lerobot` (``lerobot.py``): ``python -m dipole_trl.data.import_lerobot
-  SRC_DIR DST [--map observation.images.front=rgb,observation.state=proprio,...]``.
+  SRC_DIR DST [--map observation.images.front=rgb,observation.state=proprio,...]``; the
+  dataset's files (v2.1, v3.0) are read and checked by ``lerobot_layout.py``.
 * :func:`check_policy_inputs` (``episode.py``): refuses a dataset that lacks what a policy
   reads (an RGB-only import for a point-cloud model), naming both.
 

@@ -1,17 +1,7 @@
 """Imports robomimic HDF5 datasets into a demonstration dataset.
 
-robomimic's layout (``robomimic/scripts/dataset_states_to_obs.py`` writes it)::
-
-    SRC.hdf5
-    ├── data                       attrs: total, env_args (JSON)
-    │   ├── demo_0                 attrs: num_samples, camera_info (JSON, files extracted with depth)
-    │   │   ├── actions            float  [L, Da]
-    │   │   ├── obs/<camera>_image uint8  [L, H, W, 3]   rendered upside down (OpenGL rows)
-    │   │   ├── obs/<camera>_depth float  [L, H, W(, 1)] metres, upside down as the image
-    │   │   ├── obs/robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, ...  [L, *]
-    │   │   └── next_obs/...       (not read)
-    │   ├── demo_1 ...
-    └── mask/<filter>              demo names of a split (train, valid, 20_percent, ...)
+The file is read and checked by :mod:`~dipole_trl.data.importers.robomimic_layout`
+(which draws robomimic's layout); this module maps it to the policy's keys and writes it.
 
 Mapped to keys.py: the image of ``camera`` (flipped upright) -> ``RGB_KEY`` through
 :class:`~dipole_trl.transforms.CameraPipeline`; the depths of the cameras, with their
@@ -31,10 +21,8 @@ import argparse
 import json
 import logging
 import os
-import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -42,12 +30,17 @@ from tqdm.auto import tqdm
 from dipole_trl.data.importers.episode import (
     DatasetImportError,
     add_suite_arguments,
-    check_finite,
     make_episode,
     parse_workspace,
-    read_camera_info,
     source_path,
     suite_metadata,
+)
+from dipole_trl.data.importers.robomimic_layout import (
+    camera_names,
+    check_demo,
+    demo_names,
+    depth_frames,
+    open_file,
 )
 from dipole_trl.data.writer import DemonstrationWriter
 from dipole_trl.transforms.real_camera import CameraPipeline, HoleFilling
@@ -58,121 +51,6 @@ logger = logging.getLogger(__name__)
 
 DEFAULT_PROPRIO: tuple[str, ...] = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 """robosuite's end-effector position (3), quaternion (4) and finger positions (2)."""
-
-_DEMO = re.compile(r"^demo_(\d+)$")
-
-
-def _h5py():
-    try:
-        import h5py
-    except ImportError as err:  # pragma: no cover - exercised only without the extra
-        raise ImportError("importing robomimic files needs h5py: pip install -e '.[data]'") from err
-    return h5py
-
-
-def _open(src: str | os.PathLike):
-    h5py = _h5py()
-    if not Path(src).is_file():
-        raise FileNotFoundError(f"{src}: no such robomimic file")
-    try:
-        return h5py.File(src, "r")
-    except OSError as err:
-        raise DatasetImportError(
-            f"{src}: not a robomimic file: not HDF5 ({err}); expected an .hdf5 file with "
-            "data/demo_N groups"
-        ) from None
-
-
-def _demos(f, src) -> list[str]:
-    if "data" not in f or not hasattr(f["data"], "keys"):
-        raise DatasetImportError(
-            f"{src}: not a robomimic file: no group 'data'; the file holds {sorted(f.keys())}"
-        )
-    names = [n for n in f["data"].keys() if _DEMO.match(n)]
-    if not names:
-        raise DatasetImportError(
-            f"{src}: not a robomimic file: data/ holds no demo_N group ({sorted(f['data'].keys())[:10]})"
-        )
-    return sorted(names, key=lambda n: int(_DEMO.match(n).group(1)))
-
-
-def _cameras(obs) -> list[str]:
-    return sorted(k[: -len("_image")] for k in obs.keys() if k.endswith("_image"))
-
-
-def _frames(ds) -> np.ndarray:
-    x = np.asarray(ds[()])
-    return x[..., 0] if x.ndim == 4 and x.shape[-1] == 1 else x
-
-
-def _check_demo(
-    f, src, name: str, cameras: list[str], proprio: Sequence[str], with_depth: bool
-) -> dict[str, Any]:
-    """Every check of one demo; returns what the conversion needs (camera info parsed)."""
-    where = f"{src}: data/{name}"
-    demo = f["data"][name]
-    if "actions" not in demo:
-        raise DatasetImportError(f"{where}: missing key 'actions'; the demo holds {sorted(demo)}")
-    if "obs" not in demo:
-        raise DatasetImportError(f"{where}: missing group 'obs'; the demo holds {sorted(demo)}")
-    obs = demo["obs"]
-    length = demo["actions"].shape[0]
-    if demo["actions"].ndim != 2 or length == 0:
-        raise DatasetImportError(
-            f"{where}/actions: got shape {list(demo['actions'].shape)}, expected [L, Da] with L >= 1"
-        )
-    need = [f"{c}_image" for c in cameras[:1]] + list(proprio)
-    if with_depth:
-        need += [f"{c}_depth" for c in cameras]
-    for key in need:
-        if key not in obs:
-            raise DatasetImportError(
-                f"{where}/obs: missing key {key!r}; the demo's obs holds {sorted(obs)}"
-            )
-    for key in need:
-        if obs[key].shape[0] != length:
-            raise DatasetImportError(
-                f"{where}/obs/{key} has {obs[key].shape[0]} steps, actions has {length}; "
-                "expected the same number of steps"
-            )
-    image = obs[f"{cameras[0]}_image"]
-    if image.ndim != 4 or image.shape[-1] != 3 or image.dtype != np.uint8:
-        raise DatasetImportError(
-            f"{where}/obs/{cameras[0]}_image: got {image.dtype} {list(image.shape)}, expected "
-            "uint8 [L, H, W, 3]"
-        )
-    check_finite(demo["actions"][()], f"{where}/actions")
-    for key in proprio:
-        check_finite(obs[key][()], f"{where}/obs/{key}")
-    out: dict[str, Any] = {"length": length}
-    if with_depth:
-        for c in cameras:
-            shape = obs[f"{c}_depth"].shape
-            hw = tuple(shape[1:3])
-            if len(shape) not in (3, 4) or (len(shape) == 4 and shape[-1] != 1):
-                raise DatasetImportError(
-                    f"{where}/obs/{c}_depth: got shape {list(shape)}, expected [L, H, W] or [L, H, W, 1]"
-                )
-            if hw != tuple(image.shape[1:3]):
-                raise DatasetImportError(
-                    f"{where}/obs/{c}_depth is {hw[0]}x{hw[1]}, obs/{cameras[0]}_image is "
-                    f"{image.shape[1]}x{image.shape[2]}; expected the depth at the image's size"
-                )
-        raw = demo.attrs.get("camera_info")
-        if raw is None:
-            raise DatasetImportError(
-                f"{where}: attrs['camera_info'] is missing: no intrinsics for cameras {cameras}; "
-                "re-extract the file with depth (dataset_states_to_obs.py --depth) or import "
-                "RGB-only (--no-depth)"
-            )
-        try:
-            info = json.loads(raw if isinstance(raw, str) else bytes(raw).decode())
-        except (ValueError, TypeError) as err:
-            raise DatasetImportError(f"{where}: attrs['camera_info'] is not JSON ({err})") from None
-        pairs = [read_camera_info(info, c, f"{where} attrs['camera_info']") for c in cameras]
-        out["intrinsics"] = np.stack([p[0] for p in pairs])
-        out["extrinsics"] = np.stack([p[1] for p in pairs])
-    return out
 
 
 def import_robomimic(
@@ -236,8 +114,8 @@ def import_robomimic(
         >>> # import_robomimic("lift/ph/image_depth.hdf5", "datasets/lift", cameras=["agentview"])
         >>> # python -m dipole_trl.data.import_robomimic lift/ph/image_depth.hdf5 datasets/lift
     """
-    with _open(src) as f:
-        names = _demos(f, src)
+    with open_file(src) as f:
+        names = demo_names(f, src)
         splits = {}
         if "mask" in f:
             for key in f["mask"].keys():
@@ -257,7 +135,7 @@ def import_robomimic(
                 )
             names = [n for n in names if n in splits[filter_key]]
         obs0 = f["data"][names[0]].get("obs")
-        found = _cameras(obs0) if obs0 is not None else []
+        found = camera_names(obs0) if obs0 is not None else []
         cameras = list(cameras) if cameras else found[:1]
         if not cameras or any(c not in found for c in cameras):
             raise DatasetImportError(
@@ -266,7 +144,7 @@ def import_robomimic(
             )
         has_depth = all(f"{c}_depth" in obs0 for c in cameras)
         use_depth = has_depth if depth is None else bool(depth)
-        checked = [_check_demo(f, src, n, cameras, proprio, use_depth) for n in names]
+        checked = [check_demo(f, src, n, cameras, proprio, use_depth) for n in names]
         h, w = f["data"][names[0]]["obs"][f"{cameras[0]}_image"].shape[1:3]
         size = int(image_size or min(h, w))
         info = {
@@ -330,7 +208,7 @@ def import_robomimic(
                 rgb = np.asarray(obs[f"{cameras[0]}_image"][()])
                 d = None
                 if use_depth:
-                    d = np.stack([_frames(obs[f"{c}_depth"]) for c in cameras], 1)
+                    d = np.stack([depth_frames(obs[f"{c}_depth"]) for c in cameras], 1)
                     d = d.astype(np.float32) * np.float32(depth_scale)
                 if flip:
                     rgb = rgb[:, ::-1]
