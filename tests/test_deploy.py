@@ -326,7 +326,7 @@ def test_a_policy_with_nan_weights_never_returns_an_action():
 def test_a_depth_dropout_warns_once_with_the_count_of_valid_pixels(caplog):
     runner = PolicyRunner(make_policy("dipole", action_dim=9, proprio_dim=9, **SMALL), seed=0)
     dropout = {**_good_frame(), "depth": torch.full((32, 32), float("nan"))}
-    with caplog.at_level("WARNING", logger="dipole_trl.deploy.runner"):
+    with caplog.at_level("WARNING", logger="dipole_trl.deploy.observation"):
         runner.act(_good_frame())
         for _ in range(3):
             assert torch.isfinite(runner.act(dropout)).all()
@@ -336,3 +336,13 @@ def test_a_depth_dropout_warns_once_with_the_count_of_valid_pixels(caplog):
     assert len(warnings) == 2, warnings
     assert "depth frame at step 1 has 0 valid pixels of 1024" in warnings[0]
     assert runner.empty_frames == 4
+
+
+@pytest.mark.parametrize("module", ["runner", "observation"])
+def test_docstring_examples_run(module):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"dipole_trl.deploy.{module}")
+    failed, attempted = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert attempted > 0 and failed == 0

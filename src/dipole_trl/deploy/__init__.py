@@ -6,6 +6,10 @@
   ``"plain"``, ``"ensemble"`` (ACT's temporal ensembling), ``"async"`` (the next chunk
   denoised while the current one executes) are those of the simulation evaluation
   (:class:`dipole_trl.executor.EpisodeExecutor`); ``latency()``.
+* :class:`~dipole_trl.deploy.observation.ObservationReader` (``observation.py``): the
+  runner's camera side: a raw observation checked by name and turned into the policy's
+  image, point cloud and proprio; :func:`~dipole_trl.deploy.observation.training_camera`,
+  the camera options of a checkpoint's training data.
 * :func:`policy_layout`: the policy's ``n_obs_steps``, ``horizon``, ``n_action_steps``,
   ``image_size``, ``num_points``, ``proprio_dim``, ``action_dim``.
 * :func:`run_benchmark_episodes` (``benchmark.py``): benchmark episodes played through a

@@ -12,17 +12,12 @@ the policy was trained on, and returns one action per call::
     repeated), policy.encode (normalization) -> denoised chunk [T, Da] -> next action [Da]
 
 The history and the chunk transitions are those of the simulation evaluation, the same
-code: :class:`dipole_trl.executor.EpisodeExecutor` (``mode``, with ``To`` / ``T`` /
-``Ta`` the policy's ``n_obs_steps``, ``horizon``, ``n_action_steps``)::
-
-    "plain"     execute the Ta actions of a chunk, then denoise the next one from the
-                current history (what ``evaluate`` does by default)
-    "ensemble"  ACT's temporal ensembling: denoise a chunk every step; the action for step
-                t averages every chunk that covers t (the T - To + 1 actions from the
-                current step on), chunk i (0 = oldest) weighted by exp(-decay * i)
-    "async"     while the current chunk executes, the next one is denoised in a
-                background thread from the history at launch time; it takes over when
-                the current one runs out, skipping the steps that passed since launch
+code: :class:`dipole_trl.executor.EpisodeExecutor`, whose docstring draws the modes:
+``"plain"`` (execute the ``Ta`` actions of a chunk, then denoise the next one: what
+``evaluate`` does by default), ``"ensemble"`` (ACT's temporal ensembling) and ``"async"``
+(the next chunk denoised in a background thread while the current one executes).
+The raw observation is checked and turned into the policy's entries by
+:class:`~dipole_trl.deploy.observation.ObservationReader` (``observation.py``).
 
 ``evaluate(policy, ..., mode=...)`` runs the same modes in simulation (a launched async
 chunk is computed at launch there); :func:`~dipole_trl.deploy.run_benchmark_episodes`
@@ -42,23 +37,17 @@ import os
 import threading
 import time
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
+from dipole_trl.deploy.observation import ObservationReader, training_camera
 from dipole_trl.executor import CHUNK_MODES, ChunkMode, EpisodeExecutor, default_replan_margin
-from dipole_trl.keys import (
-    DEPTH_KEY,
-    OBS_KEY,
-    POINT_CLOUD_KEY,
-    PROPRIO_KEY,
-    RGB_KEY,
-)
+from dipole_trl.keys import DEPTH_KEY, POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY
 from dipole_trl.transforms.point_cloud import CameraConvention, Workspace
-from dipole_trl.transforms.real_camera import CameraPipeline, HoleFilling, square_depth
+from dipole_trl.transforms.real_camera import CameraPipeline, HoleFilling
 
 __all__ = ["ChunkMode", "PolicyRunner", "policy_layout"]
 
@@ -94,29 +83,6 @@ def policy_layout(policy) -> dict[str, int]:
         value = getattr(config, name, None) if config is not None else None
         out[name] = int(getattr(policy, name) if value is None else value)
     return out
-
-
-def _entry(obs: Mapping, name: str):
-    """``obs[name]`` or ``obs[("observation", name)]`` (a dict or an env's TensorDict)."""
-    for key in (name, (OBS_KEY, name)):
-        try:
-            value = obs.get(key, None) if hasattr(obs, "get") else None
-        except (KeyError, TypeError):
-            value = None
-        if value is not None:
-            return value
-    return None
-
-
-def _keys_of(obs: Mapping) -> list[str]:
-    try:
-        return sorted(str(k) for k in obs.keys(True, True))  # a TensorDict
-    except TypeError:
-        return sorted(str(k) for k in obs.keys())
-
-
-def _array(value) -> np.ndarray:
-    return value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
 
 
 class PolicyRunner:
@@ -257,9 +223,16 @@ class PolicyRunner:
         self.control_period_s = control_period_s
         self._lock = threading.Lock()
         self._calls: list[float] = []
-        #: depth frames without a valid pixel so far (camera dropouts; warned once each)
-        self.empty_frames = 0
-        self._in_dropout = False
+        #: the raw observations checked and turned into the policy's entries
+        self.observations = ObservationReader(
+            self.camera,
+            image_size=self.image_size,
+            num_points=self.num_points,
+            proprio_dim=self.proprio_dim,
+            uses_rgb=self.uses_rgb,
+            uses_points=self.uses_points,
+            uses_depth=self.uses_depth,
+        )
         self.reset()
 
     # ------------------------------------------------------------------ construction
@@ -290,7 +263,7 @@ class PolicyRunner:
 
         state = load_checkpoint(path)
         policy = load_policy(path, ema=ema)
-        info = _training_data_info(state)
+        info = training_camera(state)
         if workspace == "auto":
             workspace = info.get("workspace")
             if workspace is None and policy.obs_encoder.uses_points:
@@ -319,140 +292,10 @@ class PolicyRunner:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    # ------------------------------------------------------------------ observations
-    def _frame(self, obs: Mapping) -> dict[str, torch.Tensor]:
-        """One observation -> the per-step entries of the policy, checked by name."""
-        frame: dict[str, torch.Tensor] = {}
-        proprio = _entry(obs, "proprio")
-        if proprio is None:
-            raise KeyError(f"observation: missing 'proprio'; got {_keys_of(obs)}")
-        p = torch.as_tensor(_array(proprio))
-        if not p.dtype.is_floating_point or p.shape != (self.proprio_dim,):
-            raise ValueError(
-                f"observation 'proprio': got {p.dtype} {list(p.shape)}, expected float "
-                f"[{self.proprio_dim}] (the checkpoint's proprio_dim)"
-            )
-        bad = ~torch.isfinite(p)
-        if bad.any():
-            raise ValueError(
-                f"observation 'proprio': {int(bad.sum())} of {self.proprio_dim} values are not "
-                f"finite (index {bad.nonzero().flatten().tolist()}: "
-                f"{p[bad].tolist()}); expected finite values (a sensor fault must stop the "
-                "robot, not reach the policy)"
-            )
-        frame["proprio"] = p.float()
-        rgb = _entry(obs, "rgb")
-        if self.uses_rgb or (rgb is not None and self.uses_points):
-            if rgb is None:
-                raise KeyError(
-                    f"observation: missing 'rgb' (the policy reads RGB); got {_keys_of(obs)}"
-                )
-            r = _array(rgb)
-            ok = r.dtype == np.uint8 and (
-                (r.ndim == 3 and 3 in (r.shape[0], r.shape[-1]))
-                or (r.ndim == 4 and 3 in (r.shape[1], r.shape[-1]))
-            )
-            if not ok:
-                raise ValueError(
-                    f"observation 'rgb': got {r.dtype} {list(r.shape)}, expected uint8 [3, H, W] "
-                    f"or [H, W, 3] (resized by the runner to the checkpoint's {self.image_size} px)"
-                )
-        if self.uses_depth:
-            depth = _entry(obs, "depth")
-            if depth is None:
-                raise KeyError(
-                    f"observation: missing 'depth' (the policy reads the depth image); got "
-                    f"{_keys_of(obs)}"
-                )
-            d = _array(depth)
-            if d.ndim not in (2, 3) or not np.issubdtype(d.dtype, np.floating):
-                raise ValueError(
-                    f"observation 'depth': got {d.dtype} {list(d.shape)}, expected float "
-                    "[H, W] or [V, H, W] metres"
-                )
-            d = d[self.camera.rgb_camera] if d.ndim == 3 else d
-            if not self.uses_points:  # else checked once, with the cameras, below
-                self._check_dropout(d)
-            frame["depth"] = torch.from_numpy(square_depth(d, self.image_size))
-        if self.uses_points:
-            given = _entry(obs, "point_cloud")
-            if given is not None and _entry(obs, "depth") is None:
-                pts = torch.as_tensor(_array(given))
-                if pts.shape != (self.num_points, 3) or not pts.dtype.is_floating_point:
-                    raise ValueError(
-                        f"observation 'point_cloud': got {pts.dtype} {list(pts.shape)}, expected "
-                        f"float [{self.num_points}, 3] (the checkpoint's num_points)"
-                    )
-                if not torch.isfinite(pts).all():
-                    raise ValueError(
-                        f"observation 'point_cloud': {int((~torch.isfinite(pts)).any(-1).sum())} "
-                        f"of {self.num_points} points are not finite; expected finite points"
-                    )
-                frame["points"] = pts.float()
-            else:
-                parts = {n: _entry(obs, n) for n in ("depth", "intrinsics", "extrinsics")}
-                missing = [n for n, v in parts.items() if v is None]
-                if missing:
-                    raise KeyError(
-                        f"observation: missing {missing} (the policy reads a point cloud: give "
-                        f"depth + intrinsics + extrinsics, or 'point_cloud'); got {_keys_of(obs)}"
-                    )
-                d = _array(parts["depth"])
-                if d.ndim not in (2, 3) or not np.issubdtype(d.dtype, np.floating):
-                    raise ValueError(
-                        f"observation 'depth': got {d.dtype} {list(d.shape)}, expected float "
-                        "[H, W] or [V, H, W] metres"
-                    )
-                k, e = _array(parts["intrinsics"]), _array(parts["extrinsics"])
-                lead = tuple(d.shape[:-2])
-                for name, value, shape in (("intrinsics", k, (3, 3)), ("extrinsics", e, (4, 4))):
-                    if value.shape != (*lead, *shape):
-                        raise ValueError(
-                            f"observation {name!r}: got {list(value.shape)}, expected "
-                            f"{[*lead, *shape]} for depth {list(d.shape)}"
-                        )
-                self._check_dropout(d)
-                if rgb is not None:
-                    image, points = self.camera(_array(rgb), d, k, e)
-                    frame["rgb"] = image
-                else:
-                    points = self.camera.points(d, k, e)
-                frame["points"] = points
-        if self.uses_rgb and "rgb" not in frame:
-            r = _array(rgb)
-            frame["rgb"] = self.camera.image(r[self.camera.rgb_camera] if r.ndim == 4 else r)
-        return frame
-
-    def _check_dropout(self, depth: np.ndarray) -> None:
-        """Warns at the first frame of a camera dropout: a depth frame without a valid pixel.
-
-        Valid: finite and in the camera's ``(min_depth, max_depth]``. Such a frame gives an
-        all-zero point cloud (and an empty depth image); the policy would act on it
-        silently. Each dropout warns once, with the count of valid pixels; every empty
-        frame is counted in :attr:`empty_frames`.
-        """
-        lo, hi = self.camera.min_depth, self.camera.max_depth
-        with np.errstate(invalid="ignore"):
-            valid = np.isfinite(depth) & (depth > lo)
-            if hi is not None:
-                valid &= depth <= hi
-        count = int(valid.sum())
-        if count:
-            self._in_dropout = False
-            return
-        self.empty_frames += 1
-        if not self._in_dropout:
-            self._in_dropout = True
-            logger.warning(
-                "depth frame at step %d has %d valid pixels of %d (finite, in (%s, %s] m): "
-                "camera dropout, the policy acts on an empty point cloud; later empty frames "
-                "of this dropout are counted in PolicyRunner.empty_frames",
-                self._step,
-                count,
-                valid.size,
-                lo,
-                hi,
-            )
+    @property
+    def empty_frames(self) -> int:
+        """Depth frames without a valid pixel so far (camera dropouts; warned once each)."""
+        return self.observations.empty_frames
 
     def warmup(self) -> float:
         """One inference on an all-zero history, before the control loop starts.
@@ -488,7 +331,7 @@ class PolicyRunner:
         once per dropout and counts in :attr:`empty_frames`.
         """
         start = time.perf_counter()
-        frame = self._frame(observation)
+        frame = self.observations(observation, self._step)
         td = TensorDict({key: frame[name][None] for key, name in self._parts}, [1])
         action = self.executor.act(td)[0].to(torch.float32)
         self._step += 1
@@ -533,29 +376,3 @@ class PolicyRunner:
             f"horizon={self.horizon}, n_action_steps={self.n_action_steps}, "
             f"image_size={self.image_size}, num_points={self.num_points})"
         )
-
-
-def _training_data_info(state: Mapping) -> dict[str, Any]:
-    """Workspace and camera convention of a checkpoint's training data, where known."""
-    from dipole_trl.data.metadata import METADATA_FILE, read_metadata
-
-    extra = state.get("extra") or {}
-    if extra.get("camera"):  # recorded with the weights by the training job
-        return dict(extra["camera"])
-    dataset = extra.get("dataset")
-    if dataset and (Path(dataset) / METADATA_FILE).is_file():
-        info = read_metadata(dataset).get("info", {})
-        keys = ("workspace", "convention", "hole_filling", "distortion")
-        return {k: info.get(k) for k in keys}
-    task = (state.get("config") or {}).get("task")
-    if task:
-        from dipole_trl.envs import task_class
-
-        try:
-            return {
-                "workspace": [list(b) for b in task_class(task).WORKSPACE],
-                "convention": "opengl",
-            }
-        except ValueError:
-            pass
-    return {}
