@@ -23,7 +23,7 @@ from dipole_trl.evaluation import (
     plot_success,
     results_table,
 )
-from dipole_trl.evaluation.rollout import _run
+from dipole_trl.evaluation.loops import _run
 from dipole_trl.executor import EpisodeExecutor
 from dipole_trl.keys import ACTION_CHUNK_KEY, POINT_CLOUD_KEY, POINT_COLOR_KEY, PROPRIO_KEY, RGB_KEY
 
@@ -576,7 +576,7 @@ def test_plot_success_writes_a_png(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("module", ["env", "rollout", "blind", "report", "suite"])
+@pytest.mark.parametrize("module", ["batched_env", "rollout", "blind", "report", "suite"])
 def test_docstring_examples_run(module):
     import importlib
 
