@@ -675,3 +675,10 @@ def test_stored_demonstrations_carry_trajectory_markers_for_a_stock_slice_sample
         assert torch.equal(batch[ACTION_KEY][..., 0], 1000.0 * episode + step)
     meta = read_metadata(root)
     assert {"episode", "next.done", "step_count"} <= set(meta["keys"])
+
+
+def test_the_window_pieces_stay_importable_from_the_buffer_module():
+    from dipole_trl.data import buffer, windows
+
+    assert buffer.WindowSampler is windows.WindowSampler
+    assert buffer.WindowStorage is windows.WindowStorage

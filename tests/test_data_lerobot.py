@@ -29,7 +29,7 @@ from dipole_trl.data.importers import (  # noqa: E402
 )
 from dipole_trl.data.importers.lerobot import default_mapping, parse_mapping  # noqa: E402
 from dipole_trl.keys import ACTION_KEY, POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY  # noqa: E402
-from dipole_trl.transforms.real_camera import square_resize  # noqa: E402
+from dipole_trl.transforms.frame_ops import square_resize  # noqa: E402
 
 FPS = 10
 S = 32

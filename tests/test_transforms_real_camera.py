@@ -11,13 +11,13 @@ import torch
 cv2 = pytest.importorskip("cv2")
 
 from dipole_trl.transforms import back_project, depth_to_point_cloud  # noqa: E402
-from dipole_trl.transforms.real_camera import (  # noqa: E402
-    CameraPipeline,
+from dipole_trl.transforms.frame_ops import (  # noqa: E402
     decimate_depth,
     fill_depth_holes,
     square_resize,
     undistort_frame,
 )
+from dipole_trl.transforms.real_camera import CameraPipeline  # noqa: E402
 
 H, W = 240, 320
 K = np.array([[400.0, 0.0, 159.5], [0.0, 400.0, 119.5], [0.0, 0.0, 1.0]])
@@ -232,3 +232,20 @@ def test_pipeline_refuses_mismatched_frames():
         pipe.points(np.ones((2, H, W), np.float32), K, np.stack([e, e]))
     with pytest.raises(ValueError, match="intrinsics: got"):
         pipe.points(np.ones((H, W), np.float32), np.zeros((3, 3)), e)
+
+
+@pytest.mark.parametrize("module", ["frame_ops", "real_camera"])
+def test_docstring_examples_run(module):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"dipole_trl.transforms.{module}")
+    failed, attempted = doctest.testmod(mod)
+    assert attempted > 0 and failed == 0
+
+
+def test_the_frame_steps_stay_importable_from_real_camera():
+    from dipole_trl.transforms import frame_ops, real_camera
+
+    for name in frame_ops.__all__:
+        assert getattr(real_camera, name) is getattr(frame_ops, name)

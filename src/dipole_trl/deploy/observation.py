@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 from dipole_trl.keys import OBS_KEY
-from dipole_trl.transforms.real_camera import CameraPipeline, square_depth
+from dipole_trl.transforms.frame_ops import square_depth
+from dipole_trl.transforms.real_camera import CameraPipeline
 
 __all__ = ["ObservationReader", "training_camera"]
 

@@ -7,7 +7,9 @@
   resolution, and Diffusion Policy's train-time random crop (centre crop in eval).
 * :class:`CameraPipeline` (``real_camera.py``, needs OpenCV): real RGB-D frames of one or
   more cameras -> the policy's image and fused point cloud (undistortion, depth hole
-  filling, ``INTER_AREA`` resizing, view fusion).
+  filling, ``INTER_AREA`` resizing, view fusion), the steps one frame at a time in
+  ``frame_ops.py`` (:func:`undistort_frame`, :func:`fill_depth_holes`,
+  :func:`square_resize`, :func:`decimate_depth`).
 """
 
 from dipole_trl.transforms.fps import farthest_point_sampling, fps_coverage
@@ -18,8 +20,8 @@ from dipole_trl.transforms.point_cloud import (
     back_project,
     depth_to_point_cloud,
 )
-from dipole_trl.transforms.real_camera import (
-    CameraPipeline,
+from dipole_trl.transforms.real_camera import CameraPipeline
+from dipole_trl.transforms.frame_ops import (
     decimate_depth,
     fill_depth_holes,
     square_resize,

@@ -39,7 +39,8 @@ from dipole_trl.keys import (
     PROPRIO_KEY,
     RGB_KEY,
 )
-from dipole_trl.transforms.real_camera import CameraPipeline, square_resize
+from dipole_trl.transforms.frame_ops import square_resize
+from dipole_trl.transforms.real_camera import CameraPipeline
 
 __all__ = [
     "DatasetImportError",

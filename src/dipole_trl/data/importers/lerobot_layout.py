@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from dipole_trl.data.importers.episode import DatasetImportError, check_finite
-from dipole_trl.transforms.real_camera import decode_image
+from dipole_trl.transforms.frame_ops import decode_image
 
 __all__ = ["VERSIONS", "LeRobotLayout", "read_episode"]
 
