@@ -35,6 +35,10 @@ Episodes of a batch keep their own history and chunks; whenever one of them need
 chunk, the policy is called once on the whole batch and only the rows that need one are
 taken (the others' rows are dropped). A loop that resets finished episodes only where
 :attr:`EpisodeExecutor.at_boundary` holds keeps every call useful to every episode.
+
+Kept whole: one class whose history, chunk plan, pending async chunks and ensemble buffer
+are one per-row state machine advanced by each ``act()`` and cut by each ``reset()``;
+split over files, every transition would pass that state between them.
 """
 
 from __future__ import annotations

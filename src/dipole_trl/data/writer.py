@@ -17,6 +17,10 @@ A process killed before step 4 leaves ``metadata.json`` as it was: the partial r
 invisible and the next writer overwrites them, so a restarted generator that skips
 ``writer.num_episodes`` episodes neither duplicates nor drops one. (Durability against
 power loss would also need an ``msync`` of the memmap files; a process crash does not.)
+
+Kept whole: the lock, the schema check, the row writes and the commit are the four steps of
+one atomic append and share the writer's in-memory ``metadata.json``; the layout and the
+storage checks are already their own modules (``metadata.py``, ``storage.py``).
 """
 
 from __future__ import annotations

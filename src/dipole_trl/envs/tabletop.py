@@ -16,6 +16,11 @@ The core implements :class:`~dipole_trl.envs.core.Simulator` and knows nothing o
 TorchRL or Gymnasium: ``make_env`` wraps it in
 :class:`~dipole_trl.envs.torchrl_env.SimEnv`, the Gymnasium ids in
 :class:`~dipole_trl.envs.gym.SimGymEnv`.
+
+Kept whole: the suite's one simulator class, whose scene build, table frame, randomization,
+reset and rate-limited step all read and write the same MuJoCo model, data and ids, so
+that a task subclasses one class (the scene, the randomization draws and the expert are
+already modules of their own: ``scene.py``, ``randomization.py``, ``experts.py``).
 """
 
 from __future__ import annotations
