@@ -367,7 +367,7 @@ def test_prefetch_resumes_exactly_from_the_batches_returned(tmp_path):
     for k in range(3):
         assert torch.equal(first.sample()[ACTION_KEY], expected[k])
     deadline = time.monotonic() + 10
-    while not first._queue.full() and time.monotonic() < deadline:
+    while not first._prefetcher.full and time.monotonic() < deadline:
         time.sleep(0.01)
     state, live = first.state_dict(), first.sampler.state_dict()
     # the sampler itself has drawn the two queued batches: saving it would skip them
@@ -403,7 +403,7 @@ def test_prefetched_batches_are_pinned_only_for_cuda(tmp_path):
     batch = gpu.sample()
     assert batch[ACTION_KEY].is_cuda
     assert torch.equal(batch[ACTION_KEY].cpu(), reference[ACTION_KEY])
-    assert gpu._queue.get()[0][ACTION_KEY].is_pinned()  # the next one, pinned in the thread
+    assert gpu._prefetcher.get()[0][ACTION_KEY].is_pinned()  # the next one, pinned in the thread
     gpu.shutdown()
 
 

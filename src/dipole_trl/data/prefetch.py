@@ -63,6 +63,11 @@ class Prefetcher:
             if isinstance(item, BaseException):
                 return
 
+    @property
+    def full(self) -> bool:
+        """Whether ``ahead`` items are ready (the thread waits until one is taken)."""
+        return self._queue.full()
+
     def get(self) -> Any:
         """The next item (waits for it); raises the error ``draw`` raised in its place."""
         item = self._queue.get()
