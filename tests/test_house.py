@@ -24,10 +24,8 @@ KEPT_WHOLE = "Kept whole:"
 ALLOWED_FOR_NOW: set[str] = {
     "train.py",
     "policy.py",
-    "configs/policy.py",
+    "configs/encoders.py",
     "configs/run.py",
-    "experiments/grid.py",
-    "experiments/tables.py",
 }
 
 
