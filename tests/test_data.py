@@ -367,7 +367,7 @@ def test_prefetch_resumes_exactly_from_the_batches_returned(tmp_path):
     for k in range(3):
         assert torch.equal(first.sample()[ACTION_KEY], expected[k])
     deadline = time.monotonic() + 10
-    while not first._queue.full() and time.monotonic() < deadline:
+    while not first._prefetcher.full and time.monotonic() < deadline:
         time.sleep(0.01)
     state, live = first.state_dict(), first.sampler.state_dict()
     # the sampler itself has drawn the two queued batches: saving it would skip them
@@ -403,7 +403,7 @@ def test_prefetched_batches_are_pinned_only_for_cuda(tmp_path):
     batch = gpu.sample()
     assert batch[ACTION_KEY].is_cuda
     assert torch.equal(batch[ACTION_KEY].cpu(), reference[ACTION_KEY])
-    assert gpu._queue.get()[0][ACTION_KEY].is_pinned()  # the next one, pinned in the thread
+    assert gpu._prefetcher.get()[0][ACTION_KEY].is_pinned()  # the next one, pinned in the thread
     gpu.shutdown()
 
 
@@ -633,13 +633,26 @@ def test_a_restarted_writer_removes_the_temporaries_of_a_killed_one(tmp_path):
     assert not list(root.rglob("*.tmp"))
 
 
-def test_storage_docstring_example_runs():
+@pytest.mark.parametrize("module", ["storage", "buffer", "prefetch"])
+def test_docstring_examples_run(module):
     import doctest
+    import importlib
 
-    import dipole_trl.data.storage
-
-    failed, attempted = doctest.testmod(dipole_trl.data.storage)
+    mod = importlib.import_module(f"dipole_trl.data.{module}")
+    failed, attempted = doctest.testmod(mod)
     assert attempted > 0 and failed == 0
+
+
+def test_a_prefetch_error_is_raised_by_get_and_ends_the_stream():
+    from dipole_trl.data.prefetch import Prefetcher
+
+    def draw():
+        raise OSError("disk gone")
+
+    p = Prefetcher(draw, 2)
+    with pytest.raises(OSError, match="disk gone"):
+        p.get()
+    assert p.stopped
 
 
 def test_stored_demonstrations_carry_trajectory_markers_for_a_stock_slice_sampler(tmp_path):
@@ -662,3 +675,10 @@ def test_stored_demonstrations_carry_trajectory_markers_for_a_stock_slice_sample
         assert torch.equal(batch[ACTION_KEY][..., 0], 1000.0 * episode + step)
     meta = read_metadata(root)
     assert {"episode", "next.done", "step_count"} <= set(meta["keys"])
+
+
+def test_the_window_pieces_stay_importable_from_the_buffer_module():
+    from dipole_trl.data import buffer, windows
+
+    assert buffer.WindowSampler is windows.WindowSampler
+    assert buffer.WindowStorage is windows.WindowStorage
