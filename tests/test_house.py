@@ -23,8 +23,6 @@ KEPT_WHOLE = "Kept whole:"
 #: entry that is no longer needed.
 ALLOWED_FOR_NOW: set[str] = {
     "train.py",
-    "policy.py",
-    "configs/encoders.py",
     "configs/run.py",
 }
 

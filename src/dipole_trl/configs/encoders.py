@@ -52,7 +52,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from importlib.metadata import entry_points
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal
 
 from dipole_trl.configs.errors import ConfigError
 from dipole_trl.configs.parts import (
@@ -147,10 +147,9 @@ _REGISTRY: dict[str, type[EncoderConfig]] = {}
 ENTRY_POINT_GROUP = "dipole_trl.models"
 _plugins_loaded = False
 _FROM_ENTRY_POINTS: list[str] = []
-C = TypeVar("C", bound=type)
 
 
-def register_model(cls: C) -> C:
+def register_model(cls: type[EncoderConfig]) -> type[EncoderConfig]:
     """Adds the model class ``cls`` (usable as a class decorator); a name already there is refused.
 
     Raises:
