@@ -28,7 +28,7 @@ from dipole_trl.data.layout import DatasetLayout, min_episode_length, plan_episo
 from dipole_trl.deploy import PolicyRunner  # noqa: E402
 from dipole_trl.keys import ACTION_KEY, POINT_CLOUD_KEY, PROPRIO_KEY, RGB_KEY  # noqa: E402
 from dipole_trl.configs.run import preset_config  # noqa: E402
-from dipole_trl.run_data import check_dataset, resolve_dataset  # noqa: E402
+from dipole_trl.train.run_data import check_dataset, resolve_dataset  # noqa: E402
 from dipole_trl.train import main, parse_config, train  # noqa: E402
 
 S, N = 32, 64
@@ -182,7 +182,7 @@ def test_an_import_for_a_simulator_is_evaluated_there(tmp_path, capsys):
     so, and training evaluates there (rows, no "no simulation evaluation" message)."""
     from dipole_trl.data.importers.zarr import main as import_zarr_main
     from dipole_trl.envs.make import TASKS, task_class
-    from dipole_trl.run_data import simulator_of
+    from dipole_trl.train.run_data import simulator_of
 
     assert import_zarr_main([str(_sim_zarr(tmp_path / "box.zarr")), str(tmp_path / "box"), "--task", "close_box", "--no-progress"]) == 0
     info = read_metadata(tmp_path / "box")["info"]

@@ -19,6 +19,9 @@ renamed over the target, so a crash leaves either the old or the new checkpoint,
 a partial one. Version 1 files (the policy stored as ``{"name", "action_dim",
 "proprio_dim", "overrides"}``) are read and their policy entry converted. TorchRL's ``torchrl.checkpoint`` saves components, not this training
 state with its exactness guarantees, hence this module.
+
+:func:`save_run_checkpoint` is the training job's writer (every rank's sampler and RNG
+state, the run record, the data's camera); :func:`restore_training_state` its reader.
 """
 
 from __future__ import annotations
@@ -27,14 +30,16 @@ import os
 import random
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from dipole_trl.atomic import write_atomic
 from dipole_trl.configs.policy import ConfigError, PolicyConfig
+from dipole_trl.data.layout import DatasetLayout
 from dipole_trl.policy import DiffusionPolicy
+from dipole_trl.runtime import gather_ranks
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -49,6 +54,7 @@ __all__ = [
     "rng_bytes",
     "save_atomic",
     "save_checkpoint",
+    "save_run_checkpoint",
     "set_rng_state",
     "training_state",
 ]
@@ -333,3 +339,57 @@ def restore_training_state(
         sampler_state[rank] if isinstance(sampler_state, list) else sampler_state
     )
     return int(state["step"])
+
+
+class RunInfo(Protocol):
+    """What :func:`save_run_checkpoint` reads of a run (a :class:`dipole_trl.train.Run`)."""
+
+    #: processes of the run (``WORLD_SIZE``)
+    world: int
+    #: the checkout's commit (``None`` in an installed wheel)
+    commit: str | None
+    #: ``config.json``'s content: the run's fields, its policy and its runtime
+    record: dict
+
+    @property
+    def is_main(self) -> bool: ...
+
+
+def save_run_checkpoint(
+    path: str | os.PathLike,
+    run: RunInfo,
+    *,
+    policy_cfg: PolicyConfig,
+    policy: torch.nn.Module,
+    ema: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: Any,
+    step: int,
+    buffer: Any,
+    data: str | os.PathLike,
+) -> None:
+    """Writes (rank 0, atomically) everything that resumes the run exactly at ``step``:
+    weights, EMA, optimizer, schedule, every rank's sampler (``buffer.state_dict()``) and
+    RNG state, the run record, and the data's camera (``data``'s metadata: the runner
+    deploys with it where the dataset is not, ``PolicyRunner.from_checkpoint``).
+
+    Under DDP a collective: every rank calls it.
+    """
+    state = training_state(
+        config=policy_cfg,
+        policy=policy,
+        ema=ema,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        step=step,
+        sampler_state=gather_ranks(buffer.state_dict(), run.world),
+        rng=gather_ranks(get_rng_state(), run.world),
+        run_config=run.record,
+        extra={
+            "commit": run.commit,
+            "dataset": str(Path(data).resolve()),
+            "camera": DatasetLayout.read(data).camera,
+        },
+    )
+    if run.is_main:
+        save_checkpoint(path, state)

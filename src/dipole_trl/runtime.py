@@ -24,6 +24,7 @@ from torch import nn
 
 __all__ = [
     "MEMORY_FORMATS",
+    "gather_ranks",
     "resolve_device",
     "resolve_memory_format",
     "runtime_info",
@@ -105,3 +106,15 @@ def runtime_info(
         "cudnn_benchmark": bool(torch.backends.cudnn.benchmark) if cuda else None,
         "float32_matmul_precision": torch.get_float32_matmul_precision(),
     }
+
+
+def gather_ranks(obj: Any, world: int) -> Any:
+    """Every rank's ``obj`` (a list, in rank order) under DDP; ``obj`` itself in one process.
+
+    Under DDP a collective: every rank calls it (``torch.distributed.all_gather_object``).
+    """
+    if world == 1:
+        return obj
+    gathered = [None] * world
+    torch.distributed.all_gather_object(gathered, obj)
+    return gathered

@@ -114,7 +114,7 @@ def check_dataset(cfg: TrainConfig) -> tuple[DatasetLayout, EpisodePlan]:
         if getattr(cfg.policy, name) != value:
             raise ConfigError(
                 _contradiction(POLICY_FIELDS[name], getattr(cfg.policy, name), value, layout)
-                + "; dipole_trl.run_data.resolve_dataset(cfg) takes the data's values"
+                + "; dipole_trl.train.run_data.resolve_dataset(cfg) takes the data's values"
             )
     _check_suite(layout)
     if layout.suite:
@@ -122,7 +122,7 @@ def check_dataset(cfg: TrainConfig) -> tuple[DatasetLayout, EpisodePlan]:
             if getattr(cfg, name) != layout.suite.get(name):
                 raise ConfigError(
                     _contradiction(flag, getattr(cfg, name), layout.suite.get(name), layout)
-                    + "; dipole_trl.run_data.resolve_dataset(cfg) takes the data's values"
+                    + "; dipole_trl.train.run_data.resolve_dataset(cfg) takes the data's values"
                 )
     _check_policy(cfg, layout)
     return layout, _plan(cfg, layout, num_demos=cfg.num_demos)
