@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from dipole_trl.configs.policy import ConfigError, PolicyConfig
+from dipole_trl.configs.scene import Scene
 
 __all__ = [
     "PRESETS",
@@ -178,6 +179,24 @@ class TrainConfig:
     @property
     def total_steps(self) -> int:
         return self.num_epochs * self.steps_per_epoch
+
+    @property
+    def scene(self) -> Scene:
+        """The run's scene, derived once from its fields: ``task``, ``level``, ``variant``,
+        the policy's ``image_size`` and ``num_points``, ``seed``; split ``"iid"`` (the
+        demonstrations'; the evaluation plays each of ``eval_splits`` of it).
+
+        Raises:
+            ValueError: a field the scene refuses (named as ``Scene.<field>``).
+        """
+        return Scene(
+            self.task,
+            level=self.level,
+            variant=self.variant,
+            image_size=self.policy.image_size,
+            num_points=self.policy.num_points,
+            seed=self.seed,
+        )
 
     def check(self) -> None:
         """Refuses a configuration that would train or evaluate nothing, or crash later.

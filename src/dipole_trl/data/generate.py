@@ -45,6 +45,7 @@ from torchrl.envs import StepCounter
 from torchrl.weight_update import SharedMemWeightSyncScheme
 from tqdm import tqdm
 
+from dipole_trl.configs.scene import Scene
 from dipole_trl.data import DemonstrationWriter
 from dipole_trl.data.dart import DartExpertPolicy
 from dipole_trl.envs.core import episode_seed_of
@@ -88,12 +89,13 @@ def expert_policy(dart_noise: float = 0.0, seed: int = 0, dart_steps: int = 0) -
     return TensorDictModule(torch.nn.Identity(), in_keys=[EXPERT_ACTION_KEY], out_keys=[ACTION_KEY])
 
 
-def _worker_env(threads: int | None, dart: bool = False, **kwargs):
-    """``make_env`` (with a ``StepCounter`` for the DART noise) in a collector worker, with
-    that process's torch threads set first; ``dart``: the expert follows the execution."""
+def _worker_env(threads: int | None, dart: bool, scene: Scene, **kwargs):
+    """``make_env(scene)`` (with a ``StepCounter`` for the DART noise) in a collector
+    worker, with that process's torch threads set first; ``dart``: the expert follows the
+    execution."""
     if threads is not None:
         torch.set_num_threads(threads)
-    env = make_env(**kwargs)
+    env = make_env(scene, **kwargs)
     sim = env.base_env.sim
     if hasattr(sim, "EXPERT_FOLLOWS_EXECUTION"):
         sim.EXPERT_FOLLOWS_EXECUTION = dart
@@ -115,16 +117,16 @@ def _next_attempt(writer: DemonstrationWriter) -> int:
 
 
 def generate(
-    task: str,
-    level: str,
-    episodes: int,
-    out: str,
+    task: str | Scene,
+    level: str | None = None,
+    episodes: int | None = None,
+    out: str | None = None,
     *,
-    split: str = "iid",
+    split: str | None = None,
     workers: int = 1,
-    seed: int = 0,
-    image_size: int = 256,
-    num_points: int = 4096,
+    seed: int | None = None,
+    image_size: int | None = None,
+    num_points: int | None = None,
     variant: str | None = None,
     max_attempts: int | None = None,
     threads: int | None = 1,
@@ -133,6 +135,12 @@ def generate(
     dart_steps: int = 0,
 ) -> dict:
     """Fills ``out`` with ``episodes`` successful expert episodes; returns the summary dict.
+
+    The cell is a :class:`~dipole_trl.configs.scene.Scene` (``generate(scene,
+    episodes=N, out=DIR)``: its task, level, split, variant, sizes, seed and suite
+    options), or the loose ``task, level`` with ``split="iid"``, ``seed=0``,
+    ``image_size=256``, ``num_points=4096``, ``variant=None`` by default. The metadata
+    records the scene's fields (and its suite options, when it has any).
 
     ``dart_noise`` (metres, >= 0) is the standard deviation of the Gaussian noise added to
     the executed position of each expert action (DART); the stored actions stay the
@@ -146,13 +154,28 @@ def generate(
         ValueError: unknown task, level or split; a negative ``dart_noise``; a
             ``dart_steps`` that is negative, or set without ``dart_noise``;
             contradicting settings when resuming.
+        TypeError: a scene together with one of its own fields, or no ``episodes`` / ``out``.
         RuntimeError: ``max_attempts`` (default ``4 * episodes + 20``) ran out.
     """
+    loose = dict(
+        split=split, seed=seed, image_size=image_size, num_points=num_points, variant=variant
+    )
+    if isinstance(task, Scene):
+        given = sorted(k for k, v in {**loose, "level": level}.items() if v is not None)
+        if given:
+            raise TypeError(f"generate(scene): the scene holds {given}; use scene.replace(...)")
+        scene = task
+    else:
+        if level not in LEVELS or (split or "iid") not in SPLITS:
+            raise ValueError(
+                f"level / split: got {level!r} / {split!r}, expected one of {LEVELS} / {SPLITS}"
+            )
+        defaults = dict(split="iid", seed=0, image_size=256, num_points=4096, variant=None)
+        scene = Scene(task, level, **{k: v if v is not None else defaults[k] for k, v in loose.items()})
+    if episodes is None or out is None:
+        raise TypeError("generate: episodes and out are required")
+    task, level, split, seed = scene.task, scene.level, scene.split, scene.seed
     cls = task_class(task)
-    if level not in LEVELS or split not in SPLITS:
-        raise ValueError(
-            f"level / split: got {level!r} / {split!r}, expected one of {LEVELS} / {SPLITS}"
-        )
     if not dart_noise >= 0.0:
         raise ValueError(f"dart_noise: got {dart_noise!r}, expected a standard deviation >= 0")
     if not (isinstance(dart_steps, int) and dart_steps >= 0):
@@ -164,10 +187,10 @@ def generate(
         "benchmark_version": benchmark_version_of(task, level),
         "level": level,
         "split": split,
-        "variant": variant,
+        "variant": scene.variant,
         "seed": seed,
-        "image_size": image_size,
-        "num_points": num_points,
+        "image_size": scene.image_size,
+        "num_points": scene.num_points,
         "control_hz": round(1.0 / cls.CONTROL_DT),
         "max_steps": cls.MAX_STEPS,
         "action": cls.ACTION_DOC,
@@ -178,6 +201,8 @@ def generate(
         "dart_noise": float(dart_noise),
         "dart_steps": dart_steps,
     }
+    if scene.options:  # only a suite that has options records them (older data unchanged)
+        metadata["scene_options"] = dict(scene.options)
     writer = DemonstrationWriter(out, metadata=metadata)
     start_attempt = _next_attempt(writer)
     attempts = successes = 0
@@ -198,13 +223,7 @@ def generate(
             _worker_env,
             threads if workers > 1 else None,
             dart_noise > 0.0,
-            task=task,
-            level=level,
-            split=split,
-            image_size=image_size,
-            num_points=num_points,
-            seed=seed,
-            variant=variant,
+            scene,
             expert=True,
             episode_offset=start_attempt + w,
             episode_stride=workers,
@@ -314,17 +333,20 @@ def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     start = time.time()
     try:
-        summary = generate(
+        scene = Scene(  # the command line's scene, passed whole
             args.task,
             args.level,
-            args.episodes,
-            args.out,
-            split=args.split,
-            workers=args.workers,
-            seed=args.seed,
+            args.split,
+            args.variant,
             image_size=args.image_size,
             num_points=args.num_points,
-            variant=args.variant,
+            seed=args.seed,
+        )
+        summary = generate(
+            scene,
+            episodes=args.episodes,
+            out=args.out,
+            workers=args.workers,
             threads=max(1, args.threads),
             dart_noise=args.dart_noise,
             dart_steps=args.dart_steps,

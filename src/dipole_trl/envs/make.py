@@ -5,9 +5,15 @@ tasks as ``"metaworld/<name>"`` (``"metaworld/box-close"``; needs the ``metaworl
 extra, see :mod:`dipole_trl.envs.metaworld`) and the LIBERO tasks as
 ``"libero/<suite>/<task>"`` or by the paper's short names (``"libero/alphabet_soup"``;
 needs the ``libero`` extra, see :mod:`dipole_trl.envs.libero`).
+
+A :class:`~dipole_trl.configs.scene.Scene` (task, level, split, variant, sizes, seed and
+the suite's own options as one value) builds its env whole: ``make_env(scene)``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 from torchrl.envs import TransformedEnv
 
@@ -109,43 +115,93 @@ def benchmark_version_of(task: str, level: str | None = None) -> int | None:
     return int(cls.LEVEL_SINCE.get(level, cls.BENCHMARK_VERSION))
 
 
-def make_sim(task: str, level: str = "L0", split: str = "iid", options: EnvOptions | None = None):
-    """The simulator core of ``task`` (no TorchRL, no Gymnasium), built from ``options``."""
+#: The fields of a scene that are env options (``EnvOptions``) rather than its cell.
+_SCENE_ENV_FIELDS = ("image_size", "num_points", "seed", "variant")
+
+
+def _unpack(task, level, split, kwargs) -> tuple[str, str, str, Mapping[str, Any], dict]:
+    """``(task, level, split, suite options, env options)`` of a task name or a scene.
+
+    A scene (anything with a ``task`` and ``options``, as
+    :class:`~dipole_trl.configs.scene.Scene`; read, not imported: the configuration layer
+    stands above the envs) brings its level, split, sizes, seed and variant: repeating
+    one as an argument is refused, other env options (``render``, ``expert``, ...) join.
+    """
+    if isinstance(task, str):
+        return task, level or "L0", split or "iid", {}, kwargs
+    scene = task
+    given = [n for n, v in (("level", level), ("split", split)) if v is not None]
+    given += sorted(set(kwargs) & set(_SCENE_ENV_FIELDS))
+    if given:
+        raise TypeError(
+            f"make_env(scene): the scene holds {given}; change them with scene.replace(...)"
+        )
+    fields = {name: getattr(scene, name) for name in _SCENE_ENV_FIELDS}
+    return scene.task, scene.level, scene.split, dict(scene.options), {**fields, **kwargs}
+
+
+def make_sim(
+    task: str,
+    level: str = "L0",
+    split: str = "iid",
+    options: EnvOptions | None = None,
+    suite_options: Mapping[str, Any] | None = None,
+):
+    """The simulator core of ``task`` (no TorchRL, no Gymnasium), built from ``options``.
+
+    ``suite_options``: the suite's own options (a scene's ``options``), passed to its
+    simulator class as keyword arguments; each must be one the class declares in
+    ``SCENE_OPTIONS`` (:mod:`dipole_trl.configs.scene` says how a suite adds its own).
+
+    Raises:
+        TypeError: a suite option the task's suite does not declare (the valid ones listed).
+    """
     options = options or EnvOptions()
-    return task_class(task)(
+    cls = task_class(task)
+    suite_options = dict(suite_options or {})
+    declared = dict(getattr(cls, "SCENE_OPTIONS", {}))
+    unknown = sorted(set(suite_options) - set(declared))
+    if unknown:
+        raise TypeError(
+            f"scene option {unknown[0]!r} is not one of task {task!r}; its suite takes "
+            f"{sorted(declared)}"
+        )
+    return cls(
         check_level(level),
         check_split(split),
         image_size=options.image_size,
         variant=options.variant,
         render=options.render,
         expert=options.expert,
+        **suite_options,
     )
 
 
 def make_base_env(
-    task: str,
-    level: str = "L0",
-    split: str = "iid",
+    task,
+    level: str | None = None,
+    split: str | None = None,
     options: EnvOptions | None = None,
     **kwargs,
 ) -> SimEnv:
     """The bare TorchRL env: RGB-D, intrinsics, extrinsics, proprio; no point cloud.
 
-    Takes the same options as :func:`make_env` (``num_points`` and ``fps_backend`` are
-    unused here).
+    Takes the same arguments as :func:`make_env`, a scene included (``num_points`` and
+    ``fps_backend`` are unused here).
 
     Raises:
         TypeError: an unknown keyword (the message lists the valid options).
         ValueError: unknown task, level, split or variant.
     """
+    task, level, split, suite_options, kwargs = _unpack(task, level, split, kwargs)
     options = EnvOptions.from_kwargs(options, **kwargs)
-    return SimEnv(make_sim(task, level, split, options), options)
+    return SimEnv(make_sim(task, level, split, options, suite_options), options)
 
 
 def make_env(
-    task: str,
-    level: str = "L0",
-    split: str = "iid",
+    task,
+    level: str | None = None,
+    split: str | None = None,
     options: EnvOptions | None = None,
     **kwargs,
 ) -> TransformedEnv:
@@ -153,10 +209,12 @@ def make_env(
 
     Args:
         task: one of ``TASKS`` (``close_box``, ``stack_cube``, ``pick_soup``,
-            ``pick_butter``, ``pick_juice``, ``pick_tomato``) or ``"metaworld/<name>"``.
-        level: ``"L0"`` (placement only), ``"L1"`` (+ materials, table yaw) or ``"L2"``
-            (+ camera pose).
-        split: ``"iid"`` (training pools) or ``"ood"`` (held-out pools).
+            ``pick_butter``, ``pick_juice``, ``pick_tomato``) or ``"metaworld/<name>"``;
+            or a :class:`~dipole_trl.configs.scene.Scene`, which brings the level, split,
+            variant, sizes, seed and the suite's own options (then pass none of those).
+        level: ``"L0"`` (default; placement only), ``"L1"`` (+ materials, table yaw) or
+            ``"L2"`` (+ camera pose).
+        split: ``"iid"`` (default; training pools) or ``"ood"`` (held-out pools).
         options: an :class:`~dipole_trl.envs.options.EnvOptions` (default: its defaults).
 
     Keyword Args:
@@ -174,7 +232,8 @@ def make_env(
         or with ``num_points=0`` there is no point cloud and no point colour.
 
     Raises:
-        TypeError: an unknown keyword (the message lists the valid options).
+        TypeError: an unknown keyword (the message lists the valid options), a scene
+            field repeated as an argument, or a scene option its suite does not take.
         ValueError: unknown task, level, split or variant (the message lists the valid ones).
 
     Examples:
@@ -183,6 +242,10 @@ def make_env(
         >>> td = env.reset()
         >>> td["observation", "point_cloud"].shape, td["observation", "point_color"].shape
         (torch.Size([256, 3]), torch.Size([256, 3]))
+        >>> from dipole_trl.configs.scene import Scene
+        >>> env = make_env(Scene("close_box", "L1", "ood", image_size=64, num_points=256, seed=0))
+        >>> env.reset()["observation", "point_cloud"].shape
+        torch.Size([256, 3])
     """
     base = make_base_env(task, level, split, options, **kwargs)
     transform = base.builder.point_cloud()

@@ -211,6 +211,7 @@ def git_commit() -> str | None:
 
 
 
+@dataclasses.dataclass
 class Run:
     """Where and how a run executes (:func:`start_run`)."""
 
