@@ -39,6 +39,7 @@ from torchrl.envs import (
     UnsqueezeTransform,
 )
 
+from dipole_trl.configs.scene import Scene, SceneOptions
 from dipole_trl.envs import make_base_env, make_env
 from dipole_trl.envs.core import EVAL_STREAM_OFFSET
 from dipole_trl.keys import (
@@ -95,14 +96,8 @@ class _ParallelEvalEnv(_KeepsThreadCount, ParallelEnv):
 
 
 def _make_sub_env(
-    task: str,
-    level: str,
-    split: str,
+    scene: Scene,
     *,
-    image_size: int,
-    num_points: int,
-    seed: int,
-    variant: str | None,
     episode_offset: int,
     episode_stride: int,
     render: bool,
@@ -110,10 +105,8 @@ def _make_sub_env(
     end_on_success: bool,
     device: str | torch.device,
 ) -> EnvBase:
-    """One sub-env (module level, so that ``ParallelEnv`` workers can pickle it)."""
+    """One sub-env of ``scene`` (module level, so that ``ParallelEnv`` workers can pickle it)."""
     common = dict(
-        seed=seed,
-        variant=variant,
         expert=expert,
         episode_offset=episode_offset,
         episode_stride=episode_stride,
@@ -121,10 +114,9 @@ def _make_sub_env(
         device=device,
     )
     if render:
-        env = make_env(task, level, split, image_size=image_size, num_points=num_points, **common)
-    else:  # no camera at all: the blind baseline observes nothing
-        env = make_base_env(task, level, split, render=False, image_size=image_size, **common)
-    return env
+        return make_env(scene, **common)
+    # no camera at all: the blind baseline observes nothing
+    return make_base_env(scene, render=False, **common)
 
 
 def _history_transforms(env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: int) -> list:
@@ -139,15 +131,15 @@ def _history_transforms(env: EnvBase, keys: Sequence[NestedKey], n_obs_steps: in
 
 
 def make_eval_env(
-    task: str,
-    level: str = "L0",
-    split: str = "iid",
+    task: str | Scene,
+    level: str | None = None,
+    split: str | None = None,
     *,
     num_envs: int = 10,
     n_obs_steps: int | None = None,
-    image_size: int = 84,
-    num_points: int = 512,
-    seed: int = EVAL_SEED,
+    image_size: int | None = None,
+    num_points: int | None = None,
+    seed: int | None = None,
     parallel: bool = False,
     variant: str | None = None,
     history_keys: Sequence[NestedKey] | None = None,
@@ -156,8 +148,14 @@ def make_eval_env(
     expert: bool = False,
     end_on_success: bool = True,
     device: str | torch.device = "cpu",
+    scene_options: SceneOptions = (),
 ) -> TransformedEnv:
-    """A batch of ``num_envs`` benchmark envs playing disjoint episodes.
+    """A batch of ``num_envs`` benchmark envs playing disjoint episodes of one scene.
+
+    The scene is a :class:`~dipole_trl.configs.scene.Scene` (``make_eval_env(scene,
+    num_envs=K)``: its seed is the episode stream played), or the loose ``task, level,
+    split`` (defaults ``"L0"``, ``"iid"``) with ``image_size`` (84), ``num_points`` (512),
+    ``seed`` (:data:`EVAL_SEED`), ``variant`` and ``scene_options``.
 
     Sub-env ``i`` is ``make_env(task, level, split, seed=seed, episode_offset=i,
     episode_stride=num_envs)``: it plays episodes ``i, i + K, i + 2K, ...`` of the seeded
@@ -176,7 +174,7 @@ def make_eval_env(
         "is_init", "step_count", "done", "success", ...                 [K, 1]
 
     Args:
-        task, level, split: as in :func:`dipole_trl.envs.make_env`.
+        task, level, split: as in :func:`dipole_trl.envs.make_env` (a scene included).
 
     Keyword Args:
         num_envs: ``K`` sub-envs.
@@ -201,6 +199,7 @@ def make_eval_env(
             batch in lockstep either way (sub-envs that finish inside a chunk wait for
             its end to reset).
         device: torch device of the envs.
+        scene_options: the suite's own options (``Scene.options``) of a loose call.
 
     Examples:
         >>> env = make_eval_env("close_box", num_envs=2, n_obs_steps=2, image_size=32,
@@ -215,16 +214,22 @@ def make_eval_env(
         raise ValueError(
             f"num_envs / n_obs_steps: got {num_envs} / {n_obs_steps}, expected both >= 1"
         )
+    loose = dict(
+        level=level, split=split, image_size=image_size, num_points=num_points, seed=seed,
+        variant=variant, options=scene_options or None,
+    )  # fmt: skip
+    if isinstance(task, Scene):
+        given = sorted(k for k, v in loose.items() if v is not None)
+        if given:
+            raise TypeError(f"make_eval_env(scene): the scene holds {given}; use scene.replace(...)")
+        scene = task
+    else:
+        defaults = dict(level="L0", split="iid", image_size=84, num_points=512, seed=EVAL_SEED)
+        scene = Scene(task, **{**defaults, **{k: v for k, v in loose.items() if v is not None}})
     factories = [
         functools.partial(
             _make_sub_env,
-            task,
-            level,
-            split,
-            image_size=image_size,
-            num_points=num_points,
-            seed=seed,
-            variant=variant,
+            scene,
             episode_offset=i,
             episode_stride=num_envs,
             render=render,

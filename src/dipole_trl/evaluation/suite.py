@@ -3,7 +3,9 @@
 Both recipes, the benchmark's expert / blind table and the experiment grid call
 :func:`run_suite`, so the same case and seed give the same row wherever it is run.
 
-A **case** is ``(task, level, split, variant, masked, trials)``. For every case the
+A **case** is ``(task, level, split, variant, masked, trials)`` (and the suite's own
+options of its :class:`~dipole_trl.configs.scene.Scene`; :func:`make_cases` takes a scene
+whole). For every case the
 policy is evaluated (with that modality masked, through :meth:`DiffusionPolicy.masked`);
 for every distinct ``(task, level, split, variant)`` the baselines asked for are
 evaluated once on the same episodes:
@@ -44,6 +46,7 @@ from typing import Any, Literal
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from dipole_trl.configs.scene import Scene, SceneOptions
 from dipole_trl.envs.observation import EXPERT_ACTION_KEY
 from dipole_trl.evaluation.blind import blind_replay
 from dipole_trl.evaluation.batched_env import EVAL_STREAM_OFFSET
@@ -79,8 +82,9 @@ def eval_stream(seed: int) -> int:
 
 @dataclass(frozen=True)
 class EvalCase:
-    """One evaluation case: ``trials`` episodes of a task, level, split (and variant), with
-    one modality masked (``"none"``: the full observation)."""
+    """One evaluation case: ``trials`` episodes of a task, level, split (and variant, and
+    the suite's own options of its scene), with one modality masked (``"none"``: the full
+    observation)."""
 
     task: str
     level: str = "L0"
@@ -88,27 +92,47 @@ class EvalCase:
     variant: str | None = None
     masked: Masked = "none"
     trials: int = 100
+    #: the suite's own options (:attr:`dipole_trl.configs.scene.Scene.options`)
+    options: SceneOptions = ()
 
     @property
-    def scene(self) -> tuple[str, str, str, str | None]:
-        """The episodes this case plays: ``(task, level, split, variant)``."""
-        return self.task, self.level, self.split, self.variant
+    def scene(self) -> tuple[str, str, str, str | None, SceneOptions]:
+        """The episodes this case plays: ``(task, level, split, variant, options)``."""
+        return self.task, self.level, self.split, self.variant, self.options
 
 
 def make_cases(
-    tasks: str | Sequence[str],
-    levels: str | Sequence[str] = "L0",
+    tasks: str | Sequence[str] | Scene,
+    levels: str | Sequence[str] | None = None,
     *,
     splits: Sequence[str] = ("iid", "ood"),
     masked: Sequence[str] = ("none",),
-    variants: Sequence[str | None] = (None,),
+    variants: Sequence[str | None] | None = None,
     trials: int = 100,
 ) -> list[EvalCase]:
-    """The product of tasks x levels x variants x splits x maskings, in that order."""
+    """The product of tasks x levels x variants x splits x maskings, in that order.
+
+    ``tasks`` is a task name, several, or a :class:`~dipole_trl.configs.scene.Scene`: its
+    task, level, variant and suite options (its split aside: ``splits`` are played);
+    ``levels`` (default ``"L0"``) and ``variants`` (default ``(None,)``) then stay unset.
+
+    Examples:
+        >>> from dipole_trl.configs.scene import Scene
+        >>> [(c.level, c.split, c.variant) for c in make_cases(
+        ...     Scene("pick_soup", "L1", variant="shuffled"), trials=2)]
+        [('L1', 'iid', 'shuffled'), ('L1', 'ood', 'shuffled')]
+    """
+    options: SceneOptions = ()
+    if isinstance(tasks, Scene):
+        if levels is not None or variants is not None:
+            raise TypeError("make_cases(scene): the scene holds the level and the variant")
+        scene = tasks
+        tasks, levels, variants, options = [scene.task], [scene.level], [scene.variant], scene.options
     tasks = [tasks] if isinstance(tasks, str) else list(tasks)
-    levels = [levels] if isinstance(levels, str) else list(levels)
+    levels = ["L0"] if levels is None else [levels] if isinstance(levels, str) else list(levels)
+    variants = (None,) if variants is None else variants
     return [
-        EvalCase(t, lv, s, v, m, trials)
+        EvalCase(t, lv, s, v, m, trials, options)
         for t in tasks
         for lv in levels
         for v in variants
@@ -148,6 +172,12 @@ def _row(result: Mapping[str, Any], *, policy: str, model: str | None, stream: i
     row = {k: result[k] for k in keep if k in result}
     row.update(policy=policy, model=model, stream=stream)
     return row
+
+
+def _scene_kwargs(options: SceneOptions) -> dict[str, Any]:
+    """The keyword of :func:`~dipole_trl.evaluation.batched_env.make_eval_env` that carries
+    a scene's suite options to its envs (none: no keyword, the envs as they always were)."""
+    return {"scene_options": options} if options else {}
 
 
 def run_suite(
@@ -220,6 +250,7 @@ def run_suite(
             level=case.level,
             split=case.split,
             variant=case.variant,
+            env_kwargs=_scene_kwargs(case.options),
             num_trials=case.trials,
             num_envs=num_envs,
             seed=stream,
@@ -232,9 +263,14 @@ def run_suite(
             policy, masked_modality=case.masked, video_dir=videos, num_videos=num_videos, **common
         )
         rows.append(_row(result, policy="trained", model=model, stream=stream))
-    for (task, level, split, variant), trials in scenes.items():
+    for (task, level, split, variant, options), trials in scenes.items():
         if baseline_trials is not None:
             trials = min(trials, baseline_trials)
+        if options and "blind" in baselines:
+            raise ValueError(
+                f"baselines: 'blind' replays in envs without suite options; {task!r} has "
+                f"{dict(options)}"
+            )
         common = dict(
             task=task,
             level=level,
@@ -249,7 +285,7 @@ def run_suite(
         )
         for baseline in baselines:
             if baseline == "untrained":
-                result = evaluate(untrained, **common)
+                result = evaluate(untrained, env_kwargs=_scene_kwargs(options), **common)
                 rows.append(_row(result, policy="untrained", model=model, stream=stream))
             elif baseline == "blind":
                 result = blind_replay(demonstrations, **common)
@@ -257,7 +293,7 @@ def run_suite(
             else:
                 result = evaluate(
                     ExpertActor(),
-                    env_kwargs={"expert": True, "render": False},
+                    env_kwargs={"expert": True, "render": False, **_scene_kwargs(options)},
                     image_size=1,
                     num_points=1,
                     **common,

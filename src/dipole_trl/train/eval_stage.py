@@ -87,11 +87,8 @@ def evaluate(
     masked = ["none"]
     if cfg.eval_masked and policy_cfg.uses_rgb and policy_cfg.uses_points:
         masked += ["rgb", "point_cloud"]
-    splits = cfg.eval_splits
-    variants = (cfg.variant,)
-    cases = make_cases(
-        cfg.task, cfg.level, splits=splits, masked=masked, variants=variants, trials=cfg.eval_trials
-    )
+    scene = cfg.scene  # the command line's scene; the cases play each of its eval splits
+    cases = make_cases(scene, splits=cfg.eval_splits, masked=masked, trials=cfg.eval_trials)
     baselines = (["untrained"] if cfg.eval_untrained else []) + (
         ["blind"] if cfg.eval_blind else []
     )
@@ -109,7 +106,7 @@ def evaluate(
         for evaluated in (ema.module, untrained, policy if cfg.eval_raw else None):
             if evaluated is not None:
                 evaluated.compile_sampler(mode=compile_mode)
-    suite = dict(seed=cfg.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
+    suite = dict(seed=scene.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
     rows = run_suite(
         ema.module.eval(),
         cases,
@@ -124,9 +121,7 @@ def evaluate(
     if cfg.eval_raw:
         raw = run_suite(
             policy.eval(),
-            make_cases(
-                cfg.task, cfg.level, splits=splits, variants=variants, trials=cfg.eval_trials
-            ),
+            make_cases(scene, splits=cfg.eval_splits, trials=cfg.eval_trials),
             progress=False,
             **suite,
         )

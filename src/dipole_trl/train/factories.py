@@ -44,23 +44,14 @@ def demonstrations(cfg: TrainConfig, *, progress: bool = True) -> Path:
     plan = run_episodes(cfg)
     if cfg.dataset:
         return Path(cfg.dataset)
-    layout = dict(
-        image_size=cfg.policy.image_size,
-        num_points=cfg.policy.num_points,
-        seed=cfg.seed,
-        dart_noise=cfg.dart_noise,
-        dart_steps=cfg.dart_steps,
-    )
-    if cfg.variant is not None:  # the task's own layout otherwise (dataset names unchanged)
-        layout["variant"] = cfg.variant
     return ensure_demonstrations(
         cfg.data_dir,
-        cfg.task,
-        cfg.level,
+        cfg.scene,  # task, level, variant, the policy's sizes, the seed: as the flags gave
         len(plan.train) + len(plan.val),
         workers=cfg.gen_workers,
         progress=progress,
-        **layout,
+        dart_noise=cfg.dart_noise,
+        dart_steps=cfg.dart_steps,
     )
 
 
