@@ -21,6 +21,7 @@ import argparse
 from pathlib import Path
 
 from dipole_trl.checkpoint import build_policy, load_checkpoint, load_policy
+from dipole_trl.configs.scene import Scene
 from dipole_trl.data import DemonstrationBuffer
 from dipole_trl.evaluation import make_cases, plot_success, results_table, run_suite, write_results
 from dipole_trl.modules.baselines import pretrained_from
@@ -86,19 +87,23 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.blind_data:  # actions only: no observation is read for the blind baseline
         blind = DemonstrationBuffer(args.blind_data, horizon=1, obs_keys=[])
         baselines.append("blind")
-    cases = make_cases(
-        task,
-        level,
-        splits=args.split,
-        masked=args.masked,
-        variants=[args.variant],
-        trials=args.trials,
-    )
+    try:  # the scene evaluated: the flags over the checkpoint's run, the policy's sizes
+        scene = Scene(
+            task,
+            level,
+            variant=args.variant,
+            image_size=policy.config.image_size,
+            num_points=policy.config.num_points,
+            seed=seed,
+        )
+    except ValueError as err:
+        parser.error(str(err))
+    cases = make_cases(scene, splits=args.split, masked=args.masked, trials=args.trials)
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / "eval"
     rows = run_suite(
         policy,
         cases,
-        seed=seed,
+        seed=scene.seed,
         baselines=baselines,
         untrained=untrained,
         demonstrations=blind,

@@ -6,9 +6,13 @@ settings applied before the user's flags (:func:`preset_config`); ``paper`` is T
 of the paper (the dataclass defaults), ``quick`` fits a 2-core CPU in about 30 minutes,
 ``smoke`` runs the whole pipeline in about a minute.
 
-This module imports only the policy config: the benchmarks read the presets from here
-on a machine that has torch and nothing else (no tyro, MuJoCo or gymnasium). The parser
-and the training job live in :mod:`dipole_trl.train`.
+This module is longer than the others of the layer (~480 lines) for one reason: every
+one of the run's ~60 fields carries its documentation (it is ``--help``), and the presets
+sit beside the fields they set. It imports only the policy config and the scene: the
+benchmarks read the presets from here on a machine that has torch and nothing else (no
+tyro, MuJoCo or gymnasium). The run's scene (:attr:`TrainConfig.scene`, a
+:class:`~dipole_trl.configs.scene.Scene`) is derived from its fields once. The parser and
+the training job live in :mod:`dipole_trl.train`.
 
 Examples:
     >>> from dipole_trl.configs.run import preset_config
