@@ -6,9 +6,13 @@ settings applied before the user's flags (:func:`preset_config`); ``paper`` is T
 of the paper (the dataclass defaults), ``quick`` fits a 2-core CPU in about 30 minutes,
 ``smoke`` runs the whole pipeline in about a minute.
 
-This module imports only the policy config: the benchmarks read the presets from here
-on a machine that has torch and nothing else (no tyro, MuJoCo or gymnasium). The parser
-and the training job live in :mod:`dipole_trl.train`.
+This module is longer than the others of the layer (~480 lines) for one reason: every
+one of the run's ~60 fields carries its documentation (it is ``--help``), and the presets
+sit beside the fields they set. It imports only the policy config and the scene: the
+benchmarks read the presets from here on a machine that has torch and nothing else (no
+tyro, MuJoCo or gymnasium). The run's scene (:attr:`TrainConfig.scene`, a
+:class:`~dipole_trl.configs.scene.Scene`) is derived from its fields once. The parser and
+the training job live in :mod:`dipole_trl.train`.
 
 Examples:
     >>> from dipole_trl.configs.run import preset_config
@@ -25,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from dipole_trl.configs.policy import ConfigError, PolicyConfig
+from dipole_trl.configs.scene import Scene
 
 __all__ = [
     "PRESETS",
@@ -178,6 +183,24 @@ class TrainConfig:
     @property
     def total_steps(self) -> int:
         return self.num_epochs * self.steps_per_epoch
+
+    @property
+    def scene(self) -> Scene:
+        """The run's scene, derived once from its fields: ``task``, ``level``, ``variant``,
+        the policy's ``image_size`` and ``num_points``, ``seed``; split ``"iid"`` (the
+        demonstrations'; the evaluation plays each of ``eval_splits`` of it).
+
+        Raises:
+            ValueError: a field the scene refuses (named as ``Scene.<field>``).
+        """
+        return Scene(
+            self.task,
+            level=self.level,
+            variant=self.variant,
+            image_size=self.policy.image_size,
+            num_points=self.policy.num_points,
+            seed=self.seed,
+        )
 
     def check(self) -> None:
         """Refuses a configuration that would train or evaluate nothing, or crash later.
