@@ -17,16 +17,6 @@ LIMIT = 400
 #: what a long file's module docstring says, at the start of a line, before its reason
 KEPT_WHOLE = "Kept whole:"
 
-#: Long files (paths under ``src/dipole_trl``) still waiting for their split, owned by
-#: other pieces of work; the lead removes each entry as that file is split (or gains its
-#: ``Kept whole:`` line). ``test_allowed_for_now_holds_only_files_still_long`` fails on an
-#: entry that is no longer needed.
-ALLOWED_FOR_NOW: set[str] = {
-    "train.py",
-    "configs/run.py",
-}
-
-
 def _line_count(path: Path) -> int:
     return len(path.read_text().splitlines())
 
@@ -51,20 +41,11 @@ def _long_files_without_reason() -> dict[str, int]:
 
 
 def test_no_file_over_the_limit_without_a_reason_at_its_top():
-    offenders = {p: n for p, n in _long_files_without_reason().items() if p not in ALLOWED_FOR_NOW}
+    offenders = _long_files_without_reason()
     assert not offenders, (
         f"files of src/dipole_trl over {LIMIT} lines without a {KEPT_WHOLE!r} line in their "
         "module docstring (split each into files of one concern, or write why it reads best "
         "whole): " + ", ".join(f"{p} ({n} lines)" for p, n in sorted(offenders.items()))
-    )
-
-
-def test_allowed_for_now_holds_only_files_still_long():
-    long = _long_files_without_reason()
-    stale = sorted(p for p in ALLOWED_FOR_NOW if p not in long)
-    assert not stale, (
-        f"ALLOWED_FOR_NOW lists files that no longer need it (split, gone, or with a "
-        f"{KEPT_WHOLE!r} line): {stale}; remove them from the set"
     )
 
 

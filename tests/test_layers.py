@@ -43,18 +43,16 @@ FLOORS: dict[str, int] = {
     "policy": 4,
     "executor": 4,
     "data": 4,
-    # the loss, checkpoints, the evaluation suite, the run's data (benchmark or --dataset)
+    # the loss, checkpoints, the evaluation suite
     "objectives": 5,
     "checkpoint": 5,
     "evaluation": 5,
-    "run_data": 5,
-    # encoder pretraining, deployment, the questions asked of a trained policy, its
-    # held-out figures without a simulator
+    # encoder pretraining, deployment, the questions asked of a trained policy
     "pretrain": 6,
     "deploy": 6,
     "diagnostics": 6,
-    "validation": 6,
-    # the training job, then the experiment grid and tables that run and read it
+    # the training job (its run's data and held-out validation inside it), then the
+    # experiment grid and tables that run and read it
     "train": 7,
     "experiments": 8,
 }
@@ -75,6 +73,7 @@ TORCH_FREE = (
     "dipole_trl.configs.parts",
     "dipole_trl.configs.policy",
     "dipole_trl.configs.run",
+    "dipole_trl.configs.scene",
 )
 
 

@@ -6,9 +6,8 @@ settings applied before the user's flags (:func:`preset_config`); ``paper`` is T
 of the paper (the dataclass defaults), ``quick`` fits a 2-core CPU in about 30 minutes,
 ``smoke`` runs the whole pipeline in about a minute.
 
-This module is longer than the others of the layer (~480 lines) for one reason: every
-one of the run's ~60 fields carries its documentation (it is ``--help``), and the presets
-sit beside the fields they set. It imports only the policy config and the scene: the
+Kept whole: every one of the run's ~60 fields carries its documentation (it is
+``--help``), and the presets sit beside the fields they set. It imports only the policy config and the scene: the
 benchmarks read the presets from here on a machine that has torch and nothing else (no
 tyro, MuJoCo or gymnasium). The run's scene (:attr:`TrainConfig.scene`, a
 :class:`~dipole_trl.configs.scene.Scene`) is derived from its fields once. The parser and
@@ -313,17 +312,18 @@ PRESETS: dict[str, tuple[dict, dict]] = {
             # One observation step halves the encoders' cost (0.36 s a step against 0.47 s),
             # so 3,600 steps fit: 11 / 20 IID against 8 / 20 for To 2 and 2,400 steps
             n_obs_steps=1,
-            horizon=16,  # the paper's 8 / 4 reached no more here (docs/results.md)
+            horizon=16,  # the paper's 8 / 4 reached no more here (close_box L0, v2)
             n_action_steps=8,
             down_dims=(64, 128, 256),
-            # one dropout draw per sample: 8 / 20 IID against 3 / 20 per batch (docs/results.md)
+            # one dropout draw per sample: 8 / 20 IID against 3 / 20 per batch (close_box L0, v2)
             dropout_granularity="sample",
             # DDPM-100 as in the paper: after 2,000 steps DDIM-10 missed the demonstrations'
             # own chunks by 7.3 cm on average against 3.7 cm for DDPM-100
             # (python -m dipole_trl.diagnostics.chunks)
             sampler="ddpm",
             num_inference_steps=100,
-            # no random crop: 56 px crops gave 66 / 100 IID, 58 OOD against 74 / 46 (docs/results.md)
+            # no random crop: 56 px crops gave 66 / 100 IID, 58 OOD against 74 / 46
+            # (results/tabletop/v2/close_box_L0_4000_steps_crop56)
             crop_size=0,
             vit_config="cpu",  # the RGB-D ViT / MultiMAE baselines at a CPU size
             spunet_config="cpu",
@@ -332,7 +332,8 @@ PRESETS: dict[str, tuple[dict, dict]] = {
         dict(
             batch_size=32,
             # 4,800 steps: the faster step (1.13x, docs/performance.md) spent on steps; 91 / 100
-            # IID against 74 / 100 at 4,000 (docs/results.md); about 30 min in all (estimated there)
+            # IID against 74 / 100 at 4,000 (results/tabletop/v2/close_box_L0_4800_steps,
+            # close_box_L0_4000_steps); about 30 min in all
             num_epochs=24,
             steps_per_epoch=200,
             lr=1e-3,  # mean loss of the last 200 of 2,400 steps: 0.017 at 3e-4, 0.011 at 1e-3

@@ -23,7 +23,7 @@ where demonstration ``a`` and demonstration ``b`` are then. A cue the policy rea
 chunk from ``a``'s path towards ``b``'s; a cue it ignores leaves the chunk on ``a``'s. On the
 benchmark's tabletop the tallest object's top is 0.855 m (the soup can on a 0.755 m table),
 hence the default split of 0.88 m. The diffusion noise is seeded per window, so the rows
-repeat. ``docs/results.md`` ("The pick task") reads these figures.
+repeat. ``results/tabletop/v3/pick_soup_L1/notes.md`` reads these figures.
 """
 
 from __future__ import annotations

@@ -138,8 +138,8 @@ class PickPlaceEnv(TabletopSim):
 
     MAX_STEPS = 160
     # Benchmark version 3: the home is jittered. With one fixed home the hand's position
-    # after the first step says which object is the target (docs/results.md, "The pick
-    # task"), so only the first window taught the policies to find it in the scene.
+    # after the first step says which object is the target
+    # (results/tabletop/v3/pick_soup_L1/notes.md), so only the first window taught the policies to find it in the scene.
     # 4: the objects in slots (module constants OBJECT_SLOTS, RECEPTACLE_SLOT); version
     # 3's scatter is the ``scatter`` variant. 5: the table turns under the slots at L1+
     # (envs/tabletop.py); L0 is version 4's.
