@@ -91,12 +91,11 @@ def parse_config(
     known, _ = pre.parse_known_args(argv)
     if known.preset not in PRESETS:
         raise SystemExit(f"--preset: got {known.preset!r}, expected one of {sorted(PRESETS)}")
-    try:
-        PolicyConfig.for_model(known.model)
+    try:  # the one check of the model's name: the registry's, in building its defaults
+        default = preset_config(known.preset, known.model)
     except ConfigError as err:
         raise SystemExit(f"--model: {err}") from None
     try:
-        default = preset_config(known.preset, known.model)
         # the policy is the run's one nested config: its flags carry no prefix
         cfg = tyro.cli(
             TrainConfig,
