@@ -20,7 +20,7 @@ from dipole_trl.envs.randomization import (
     CellPool,
     Pool,
 )
-from dipole_trl.envs.scene import TABLE_HEIGHT
+from dipole_trl.envs.mjcf import TABLE_HEIGHT
 from dipole_trl.keys import (
     DEPTH_KEY,
     EXTRINSICS_KEY,

@@ -1,5 +1,5 @@
 """L1's materials and L2's camera, drawn into a MuJoCo model: what the MetaWorld and LIBERO
-cores share (the tabletop builds its own scene and draws these in :mod:`~dipole_trl.envs.scene`).
+cores share (the tabletop builds its own scene and draws these in :mod:`~dipole_trl.envs.mjcf`).
 
 Both draw from the tabletop's pools (:data:`~dipole_trl.envs.randomization.APPEARANCE_POOLS`)
 and from their own texture and camera pools, in one fixed order per episode, so that an

@@ -48,7 +48,7 @@ from typing import Literal
 
 import numpy as np
 
-from dipole_trl.envs.scene import SURFACE_TEXTURES
+from dipole_trl.envs.mjcf import SURFACE_TEXTURES
 
 __all__ = [
     "LEVELS",

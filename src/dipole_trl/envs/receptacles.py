@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dipole_trl.envs.scene import fmt
+from dipole_trl.envs.mjcf import fmt
 
 __all__ = ["Receptacle", "RECEPTACLES", "receptacle_xml"]
 

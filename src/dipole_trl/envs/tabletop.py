@@ -45,7 +45,7 @@ from dipole_trl.envs.randomization import (
     sample_camera,
     sample_table_yaw,
 )
-from dipole_trl.envs.scene import FINGER_MAX, TABLE_HALF, TABLE_HEIGHT, SceneBuilder, yaw_quat
+from dipole_trl.envs.mjcf import FINGER_MAX, TABLE_HALF, TABLE_HEIGHT, SceneBuilder, yaw_quat
 
 __all__ = ["BENCHMARK_VERSION", "TASK_VARIANTS", "VARIANTS", "TabletopSim"]
 

@@ -20,7 +20,7 @@ import numpy as np
 from dipole_trl.envs.experts import Waypoint
 from dipole_trl.envs.randomization import CellPool, Slot
 from dipole_trl.envs.receptacles import RECEPTACLES, receptacle_xml
-from dipole_trl.envs.scene import SceneBuilder, fmt
+from dipole_trl.envs.mjcf import SceneBuilder, fmt
 from dipole_trl.envs.tabletop import TabletopSim
 
 __all__ = [

@@ -8,7 +8,7 @@ import numpy as np
 
 from dipole_trl.envs.experts import Waypoint
 from dipole_trl.envs.randomization import CellPool
-from dipole_trl.envs.scene import SceneBuilder, fmt
+from dipole_trl.envs.mjcf import SceneBuilder, fmt
 from dipole_trl.envs.tabletop import TabletopSim
 
 __all__ = ["StackCubeEnv", "grasp_yaw"]

@@ -1,4 +1,4 @@
-"""MJCF scene composition: a room, a table, a floating parallel-jaw gripper, one camera.
+"""The tabletop's MJCF document: a room, a table, a floating parallel-jaw gripper, one camera.
 
 The scene is written as MJCF text and loaded with ``mujoco.MjModel.from_xml_string``,
 which every MuJoCo release from 3.3 to 4.x reads the same way (``MjSpec``'s Python API
