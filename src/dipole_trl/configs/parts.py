@@ -12,7 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
+
+try:  # on the command line a model's boolean option takes a value (--dropout-keep-one True)
+    from tyro.conf import FlagConversionOff as _TakesValue
+except ImportError:  # no command line here (the bench machine has torch alone)
+    _TakesValue = None
 
 __all__ = [
     "CHECKS",
@@ -95,7 +100,7 @@ class Dropout:
     """Probability of masking each of RGB / point cloud (Algorithm 1)."""
     dropout_granularity: Granularity = "step"
     """``"step"``, one draw per batch (Algorithm 1), or ``"sample"``, one per element."""
-    dropout_keep_one: bool = False
+    dropout_keep_one: Annotated[bool, _TakesValue] = False
     """Never mask both modalities in one draw (False: Eq. 2 allows it)."""
 
 
