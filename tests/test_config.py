@@ -1,4 +1,4 @@
-"""PolicyConfig: Table S1 once, each model's own options, refusals by name, round trips, the window."""
+"""PolicyConfig: Table S1 once, each model's own options, named refusals, round trips, the window."""
 
 import json
 

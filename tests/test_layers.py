@@ -248,7 +248,8 @@ def test_the_configuration_layer_imports_no_torch(module):
     import subprocess
     import sys
 
-    code = f"import sys, {module}; print(sorted(m for m in ('torch', 'tensordict', 'torchrl', 'numpy', 'mujoco') if m in sys.modules))"
+    heavy = ("torch", "tensordict", "torchrl", "numpy", "mujoco")
+    code = f"import sys, {module}; print(sorted(m for m in {heavy!r} if m in sys.modules))"
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True,
         env={"PYTHONPATH": str(SRC), "PATH": ""},

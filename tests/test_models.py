@@ -1,4 +1,4 @@
-"""Tests of the model registry: one class and one builder per model, read by the config, the policy and the tables."""
+"""The model registry: one class and one builder a model, read by the config, the policy, the tables."""
 
 from __future__ import annotations
 
@@ -164,7 +164,7 @@ def test_docstring_examples_run():
 
 # ------------------------------------------------- a model published as an entry point
 _PLUGIN = '''
-"""A model package of its own: one class and one builder, published as a dipole_trl.models entry point."""
+"""A model package of its own: one class and one builder, published as an entry point."""
 from dataclasses import dataclass
 
 from torch import nn

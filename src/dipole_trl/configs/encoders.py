@@ -137,7 +137,8 @@ class EncoderConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The options, JSON-safe (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        options = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
 
 
 # ----------------------------------------------------------------------------- the registry
@@ -156,11 +157,14 @@ def register_model(cls: type[EncoderConfig]) -> type[EncoderConfig]:
         TypeError: ``cls`` is no :class:`EncoderConfig` dataclass.
         ValueError: the name is registered, or the class has neither an image nor points.
     """
-    if not (isinstance(cls, type) and issubclass(cls, EncoderConfig) and dataclasses.is_dataclass(cls)):
+    is_model = isinstance(cls, type) and issubclass(cls, EncoderConfig)
+    if not (is_model and dataclasses.is_dataclass(cls)):
         raise TypeError(f"register_model: got {cls!r}, expected an EncoderConfig dataclass")
     name = cls.__dict__.get("name")
     if not isinstance(name, str) or not isinstance(getattr(cls, "display_name", None), str):
-        raise ValueError(f"register_model: {cls.__name__} needs its own `name` and a `display_name`")
+        raise ValueError(
+            f"register_model: {cls.__name__} needs its own `name` and a `display_name`"
+        )
     if name in _REGISTRY:
         raise ValueError(f"register_model: {name!r} is registered already")
     if not (cls.rgb or cls.points):

@@ -212,7 +212,7 @@ class PolicyConfig:
         )
 
     def _shared(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("model", "encoder")}
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name in _SHARED}
 
     # ------------------------------------------------------------------ (de)serialization
     def to_dict(self) -> dict[str, Any]:
@@ -233,8 +233,9 @@ class PolicyConfig:
         if not isinstance(model, str):
             raise ConfigError(f"model: got {model!r}, expected a model name")
         own = set(model_class(model).field_names())
-        data = {k: v for k, v in data.items() if not (v is None and k in LEGACY_MODEL_FIELDS and k not in own)}
-        return cls.for_model(model, **{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        lacked = {k for k, v in data.items() if v is None and k in LEGACY_MODEL_FIELDS} - own
+        options = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls.for_model(model, **{k: v for k, v in options.items() if k not in lacked})
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2)

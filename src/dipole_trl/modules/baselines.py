@@ -83,7 +83,7 @@ def build_rgbd_resnet18(cfg: PolicyConfig) -> ObservationEncoder:
 
 @encoder_builder(RgbdViTConfig)
 def build_rgbd_vit(cfg: PolicyConfig) -> ObservationEncoder:
-    """A timm ViT from scratch on RGB-D (timm imported here: the DIPOLE path runs on torch alone)."""
+    """A timm ViT from scratch on RGB-D (timm is imported here: DIPOLE runs on torch alone)."""
     from dipole_trl.modules.vit import RGBDViTEncoder
 
     return _rgbd(cfg, RGBDViTEncoder(_seen_size(cfg), config=cfg.encoder.vit_config))
@@ -104,7 +104,9 @@ def build_pc_ponderv2(cfg: PolicyConfig) -> ObservationEncoder:
 
     enc = cfg.encoder
     point = SpUNetEncoder(
-        voxel_size=enc.voxel_size, out_dim=enc.point_feature_dim, **SPUNET_CONFIGS[enc.spunet_config]
+        voxel_size=enc.voxel_size,
+        out_dim=enc.point_feature_dim,
+        **SPUNET_CONFIGS[enc.spunet_config],
     )
     return ObservationEncoder(_proprio(cfg), point_encoder=point)
 
