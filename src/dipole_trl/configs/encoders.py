@@ -5,9 +5,7 @@ Every model shares the proprioception MLP and the diffusion head (their options 
 observation encoder. A model's class holds only that encoder's own options, with the
 paper's Table S1 values as its defaults, and says in class attributes what the model is
 made of (its parts), its display name (the paper's column) and its place in the result
-tables. Options are grouped by the part that has them (:mod:`dipole_trl.configs.parts`:
-``ResNetImage``, ``DepthImage``, ``PointNet``, ``Dropout``, ``Attention``); a model is the
-parts it inherits. Its network
+tables. A model is the parts it inherits (:mod:`dipole_trl.configs.parts`). Its network
 is built by the builder registered for its class beside the networks
 (:func:`dipole_trl.modules.builders.encoder_builder`). This module imports no torch.
 
@@ -16,9 +14,7 @@ A new model is one class and one builder::
     @register_model
     @dataclass(frozen=True)
     class MeanPointsConfig(EncoderConfig):
-        name = "mean_points"
-        display_name = "Mean-pooled points"
-        points = True
+        name, display_name, points = "mean_points", "Mean-pooled points", True
         point_feature_dim: int = 32
 
     @encoder_builder(MeanPointsConfig)          # dipole_trl.modules.builders
