@@ -303,3 +303,19 @@ def test_docstring_examples_run(module):
     mod = importlib.import_module(f"dipole_trl.envs.libero.{module}")
     result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
     assert result.failed == 0 and result.attempted > 0
+
+
+def test_an_evaluation_batch_beyond_the_memory_is_refused_before_any_work(tmp_path, monkeypatch):
+    """A LIBERO env holds ~0.75 GB: a batch that cannot fit is refused at the flags, naming
+    --eval-envs and how many fit, before demonstrations or training (nothing is written)."""
+    from dipole_trl.train import job
+
+    monkeypatch.setattr(job, "available_memory_gb", lambda: 6.0)
+    out = tmp_path / "run"
+    argv = ["--preset", "smoke", "--task", "libero/alphabet_soup", "--out", str(out)]
+    says = r"--eval-envs: 20 envs .* 15\.0 GB .* 6\.0 GB .* --eval-envs 8 or fewer"
+    with pytest.raises(SystemExit, match=says):
+        job.parse_config([*argv, "--eval-envs", "20"])
+    assert not out.exists()
+    assert job.parse_config([*argv, "--eval-envs", "8"]).eval_envs == 8
+    assert job.parse_config([*argv, "--eval-envs", "20", "--skip-eval"]).skip_eval

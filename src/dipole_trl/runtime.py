@@ -24,6 +24,7 @@ from torch import nn
 
 __all__ = [
     "MEMORY_FORMATS",
+    "available_memory_gb",
     "gather_ranks",
     "resolve_device",
     "resolve_memory_format",
@@ -118,3 +119,22 @@ def gather_ranks(obj: Any, world: int) -> Any:
     gathered = [None] * world
     torch.distributed.all_gather_object(gathered, obj)
     return gathered
+
+
+def available_memory_gb(meminfo: str = "/proc/meminfo") -> float | None:
+    """The memory a new allocation can get now, in GB (Linux's ``MemAvailable``), or
+    ``None`` where the system does not say.
+
+    Examples:
+        >>> available = available_memory_gb()
+        >>> available is None or available > 0
+        True
+    """
+    try:
+        with open(meminfo) as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) / 1e6  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    return None

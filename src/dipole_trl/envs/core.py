@@ -148,6 +148,9 @@ class SimulatorBase(ABC):
     TASK: str = ""
     MAX_STEPS: int = 100
     IMAGE_SIZE: int = 256
+    #: Resident memory one env of the suite holds, in GB, measured; 0: small beside the
+    #: policy (the evaluation's lockstep batch is not checked against the machine's memory).
+    ENV_MEMORY_GB: float = 0.0
     WORKSPACE: tuple[tuple[float, float, float], tuple[float, float, float]]
 
     def __init__(

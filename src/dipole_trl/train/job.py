@@ -61,7 +61,12 @@ from dipole_trl.configs.policy import ConfigError, PolicyConfig
 from dipole_trl.configs.run import PRESETS, TrainConfig, check_resume, preset_config
 from dipole_trl.envs import LEVELS, task_class
 from dipole_trl.optim import autocast_dtype
-from dipole_trl.runtime import resolve_device, resolve_memory_format, runtime_info
+from dipole_trl.runtime import (
+    available_memory_gb,
+    resolve_device,
+    resolve_memory_format,
+    runtime_info,
+)
 from dipole_trl.train.run_data import POLICY_FIELDS, RUN_FIELDS, resolve_dataset, run_episodes
 
 __all__ = [
@@ -117,9 +122,11 @@ def parse_config(
         )
     try:  # every run field, and the task and level, before any work
         cfg.check()
-        task_class(cfg.task)
+        sim_class = task_class(cfg.task)
     except (ConfigError, ValueError, ImportError) as err:
         raise SystemExit(f"error: {err}") from None
+    if not cfg.skip_eval:
+        _check_eval_memory(cfg, sim_class.ENV_MEMORY_GB)
     if cfg.level not in LEVELS:
         raise SystemExit(f"--level: got {cfg.level!r}, expected one of {list(LEVELS)}")
     try:  # --dataset: its sizes, simulator and episodes, before any work
@@ -127,6 +134,20 @@ def parse_config(
     except ConfigError as err:
         raise SystemExit(f"error: {err}") from None
     return cfg
+
+
+def _check_eval_memory(cfg: TrainConfig, per_env_gb: float) -> None:
+    """Refuses, before any work, an evaluation batch whose envs would not fit the memory
+    available now (a LIBERO env holds ~0.75 GB: 20 of them were killed by the OOM killer)."""
+    available = available_memory_gb()
+    need = cfg.eval_envs * per_env_gb
+    if available is not None and need > available:
+        fits = max(1, int(available // per_env_gb))
+        raise SystemExit(
+            f"--eval-envs: {cfg.eval_envs} envs of {cfg.task!r} hold about {need:.1f} GB "
+            f"({per_env_gb:.2f} GB each, measured), more than the {available:.1f} GB "
+            f"available now; pass --eval-envs {fits} or fewer"
+        )
 
 
 def _explicit_fields(argv: Sequence[str]) -> set[str]:

@@ -94,6 +94,9 @@ class LiberoSim(SimulatorBase):
     TASK_INDEX: int = 0
     TASK: str = ""
     MAX_STEPS: int = 280
+    # measured: a process went from 2.6 to 10.1 GB resident when 10 envs came up (each
+    # compiles its scene's meshes and textures); docs/experiments.md, "A LIBERO cell"
+    ENV_MEMORY_GB: float = 0.75
     SETTLE_STEPS: int = 10
     IMAGE_SIZE: int = 128
     CONTROL_DT: float = 0.05
