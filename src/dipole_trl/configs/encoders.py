@@ -58,6 +58,7 @@ from dipole_trl.configs.parts import (
     Dropout,
     PointNet,
     ResNetImage,
+    ResNetPool,
     SpUNetConfig,
     ViTConfig,
 )
@@ -277,7 +278,7 @@ class RgbResNet18Config(ResNetImage, EncoderConfig):
 
 @register_model
 @dataclass(frozen=True)
-class RgbdResNet18Config(DepthImage, EncoderConfig):
+class RgbdResNet18Config(ResNetPool, DepthImage, EncoderConfig):
     """The GroupNorm ResNet-18 on RGB + metric depth (4 channels)."""
 
     name = "rgbd_resnet18"
@@ -285,8 +286,6 @@ class RgbdResNet18Config(DepthImage, EncoderConfig):
     table_order = 20
     rgb = depth = True
     image_encoder = "resnet18"
-    rgb_pool: Literal["avg", "spatial_softmax"] = "avg"
-    """As :class:`ResNetImage`'s."""
 
 
 @register_model

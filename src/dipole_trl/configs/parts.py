@@ -28,6 +28,7 @@ __all__ = [
     "Granularity",
     "PointNet",
     "ResNetImage",
+    "ResNetPool",
     "SpUNetConfig",
     "ViTConfig",
 ]
@@ -75,12 +76,16 @@ class Crop:
 
 
 @dataclass(frozen=True)
-class ResNetImage(Crop):
-    rgb_in_channels: int = 3
-    """Input channels of the GroupNorm ResNet-18."""
+class ResNetPool:
     rgb_pool: Literal["avg", "spatial_softmax"] = "avg"
     """``"avg"``, the paper's global average pooling, or ``"spatial_softmax"``, Diffusion
-    Policy's 32 keypoints."""
+    Policy's 32 keypoints (every model with a ResNet-18)."""
+
+
+@dataclass(frozen=True)
+class ResNetImage(ResNetPool, Crop):
+    rgb_in_channels: int = 3
+    """Input channels of the GroupNorm ResNet-18."""
 
 
 @dataclass(frozen=True)

@@ -187,11 +187,7 @@ class PolicyConfig:
         """
         encoder_cls = model_class(model)
         shared, own = _split(encoder_cls, overrides)
-        try:
-            encoder = encoder_cls(**own)
-        except TypeError as err:  # not a field: _split names the ones it knows
-            raise ConfigError(f"{model}: {err}") from None
-        return cls(model=model, encoder=encoder, **shared)
+        return cls(model=model, encoder=encoder_cls(**own), **shared)
 
     def replace(self, **changes: Any) -> PolicyConfig:
         """A copy with ``changes``, shared options and the model's own alike (validated
