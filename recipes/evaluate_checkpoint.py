@@ -11,7 +11,9 @@ The EMA weights are evaluated (``--raw`` for the trained weights) on the device 
 (``--device cuda``). The episodes are those of the training recipe for the same seed
 (:func:`dipole_trl.evaluation.eval_stream`), so the rows equal the recipe's for the same
 cell. Prints the markdown table and writes ``results.json`` / ``results.md`` /
-``success.png`` to ``--out``; with ``--blind-data`` the blind baseline (the mean
+``success.png`` to ``--out`` (``results.json`` holds the run's configuration and, as
+``train.steps``, the checkpoint's step: an intermediate checkpoint is a point of a
+success-against-steps curve, ``python -m dipole_trl.experiments.steps``); with ``--blind-data`` the blind baseline (the mean
 demonstration of that dataset replayed open loop) runs on the same episodes.
 """
 
@@ -66,6 +68,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     state = load_checkpoint(args.checkpoint)
     run = state.get("config", {})
+    runtime = run.get("runtime") or {}
     task, level = args.task or run.get("task"), args.level or run.get("level", "L0")
     if task is None:
         parser.error("--task is required: the checkpoint does not name one")
@@ -122,7 +125,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         preset=run.get("preset"),
         pretrained=pretrained_from(policy),
         checkpoint=str(args.checkpoint),
-    )
+        config=run or None,  # the run's own record: the tables compare it like a cell's
+        **({"train": {"steps": int(state["step"]), "precision": runtime.get("precision")}}
+           if "step" in state else {}),  # a checkpoint of the training job knows its step
+    )  # fmt: skip
     table = results_table(rows)
     (out / "results.md").write_text(table + "\n")
     plot_success(rows, out / "success.png")

@@ -576,7 +576,7 @@ def test_plot_success_writes_a_png(tmp_path):
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("module", ["batched_env", "rollout", "blind", "report", "suite"])
+@pytest.mark.parametrize("module", ["batched_env", "rollout", "blind", "report", "suite", "row_store"])
 def test_docstring_examples_run(module):
     import importlib
 

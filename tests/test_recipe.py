@@ -161,6 +161,25 @@ def test_smoke_pipeline_resumes_exactly_and_evaluates(uninterrupted, data_dir, t
     )
     assert same(table[0]) == recipe_rows["blind"]
 
+    # an intermediate checkpoint is a point of the success-against-steps curve
+    from dipole_trl.experiments.rates import pool_seeds
+    from dipole_trl.experiments.steps import main as steps
+
+    stored = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert stored["train"]["steps"] == 10 and stored["config"]["seed"] == 42
+    _run(ROOT / "recipes" / "evaluate_checkpoint.py", out / "checkpoints" / "step_00000005.pt",
+         "--split", "ood", "--trials", "2", "--envs", "2", "--out", tmp_path / "ev5")  # fmt: skip
+    early = json.loads((tmp_path / "ev5" / "results.json").read_text())
+    assert early["train"]["steps"] == 5
+    assert steps([str(tmp_path / "ev"), str(tmp_path / "ev5"), "--out", str(tmp_path / "s.md"),
+                  "--plot", str(tmp_path / "s.png")]) == 0  # fmt: skip
+    curve = (tmp_path / "s.md").read_text()
+    for at, rows in ((5, early["rows"]), (10, results)):
+        ood = next(r for r in rows if r["policy"] == "trained")
+        expected = pool_seeds({42: (ood["successes"], 2)})
+        assert f"| `dipole` | close_box | L0 | ood | {at} | {expected} |" in curve
+    assert (tmp_path / "s.png").stat().st_size > 1000
+
 
 def test_corrupt_checkpoint_is_refused(uninterrupted, data_dir, tmp_path):
     out = tmp_path / "corrupt"
@@ -246,6 +265,102 @@ def test_sigterm_is_reported_on_stderr(uninterrupted, data_dir, tmp_path):
     assert proc.returncode == 128 + signal.SIGTERM
     assert "dipole_trl.train: stopped by signal SIGTERM; --resume continues" in stderr
     assert not (out / "results.json").exists()
+
+
+def test_a_run_stopped_during_its_evaluation_plays_only_the_rows_it_lacks(
+    uninterrupted, data_dir, tmp_path
+):
+    import shutil
+    import signal
+    import time
+
+    def trained_copy(name):  # the trained run, its evaluation not begun
+        out = tmp_path / name
+        shutil.copytree(uninterrupted, out)
+        return out
+
+    iid = ("--eval-splits", "iid")  # five rows: three maskings, the untrained net, blind replay
+    whole = trained_copy("whole")
+    _smoke(whole, data_dir, "--resume", *iid)
+    assert not (whole / "eval_rows.json").exists()  # results.json holds the rows now
+
+    out = trained_copy("stopped")
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "dipole_trl.train", "--preset", "smoke", "--out", str(out),
+           "--data-dir", str(data_dir), "--resume", *iid]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=ROOT)  # fmt: skip
+    store = out / "eval_rows.json"
+    deadline = time.monotonic() + 300
+    while not (store.exists() and len(json.loads(store.read_text())["rows"]) >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()[-3000:]
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # preempted during the evaluation, two rows in
+    proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM and not (out / "results.json").exists()
+    kept = json.loads(store.read_text())["rows"]
+    resumed = _smoke(out, data_dir, "--resume", *iid)
+    # the rows finished before the stop are taken, not played again; the others are played
+    assert resumed.stdout.count("taken from eval_rows.json") == len(kept) >= 2
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    expected = json.loads((whole / "results.json").read_text())["rows"]
+    assert len(rows) == len(expected) > len(kept)
+
+    def played(r):  # what the episodes decided, not how long they took or where videos went
+        return {k: v for k, v in r.items() if k not in ("seconds", "videos")}
+
+    assert [played(r) for r in rows] == [played(r) for r in expected]
+    assert not store.exists()
+    # (rows of other weights are set aside, never taken: tests/test_suite.py)
+
+
+def test_the_offline_signal_reads_every_checkpoint_on_held_out_episodes(
+    uninterrupted, data_dir, tmp_path, capsys
+):
+    import csv as csv_module
+
+    from dipole_trl.checkpoint import load_policy
+    from dipole_trl.data.metadata import read_metadata
+    from dipole_trl.experiments.offline_signal import main as offline_signal
+    from dipole_trl.train.validation import OfflineValidation
+
+    held_out = tmp_path / "held_out"
+    store = tmp_path / "signal.json"
+    argv = [str(uninterrupted), "--data-dir", str(held_out), "--json", str(store),
+            "--out", str(tmp_path / "signal.md"), "--plot", str(tmp_path / "signal.png"),
+            "--episodes", "2", "--windows", "8"]  # fmt: skip
+    assert offline_signal(argv) == 0
+    rows = json.loads(store.read_text())["rows"]
+    assert [r["step"] for r in rows] == [5, 10] and rows[0]["model"] == "dipole"
+    # the held-out episodes are of the held-out stream, not the run's own demonstrations
+    (root,) = [p.parent for p in held_out.rglob("metadata.json")]
+    assert "seed1000" in root.name and read_metadata(root)["num_episodes"] == 2
+    # each figure is the checkpoint's EMA weights on those windows, each masking its own
+    policy = load_policy(uninterrupted / "checkpoints" / "step_00000010.pt")
+    direct = OfflineValidation(root, policy.config, [0, 1], windows=8, sample=False)(policy)
+    for name in ("loss", "loss_rgb_masked", "loss_point_cloud_masked"):
+        assert rows[1][name] == pytest.approx(direct[name], rel=1e-6)
+    assert rows[1]["loss_rgb_masked"] != rows[1]["loss"] != rows[0]["loss"]
+    # the gradient-norm ratio: the logged norms of steps 6..10, point over RGB
+
+    def logged(part):
+        path = uninterrupted / "logs/train/scalars/grad_norm" / f"{part}.csv"
+        with path.open() as f:
+            values = [float(v) for s, v in csv_module.reader(f) if 5 < int(s) <= 10]
+        return sum(values) / len(values)
+
+    ratio = logged("point_encoder") / logged("rgb_encoder")
+    assert rows[1]["point_over_rgb"] == pytest.approx(ratio)
+    assert (tmp_path / "signal.png").stat().st_size > 1000
+    assert "| 10 | " in (tmp_path / "signal.md").read_text()
+    # a second call computes nothing: every checkpoint's row is kept
+    capsys.readouterr()
+    assert offline_signal(argv) == 0
+    assert '"loss":' not in capsys.readouterr().out
+    assert json.loads(store.read_text())["rows"] == rows
+    # held-out episodes that are the run's own are refused, naming the seed
+    with pytest.raises(ValueError, match="--held-out-seed 42 is the run's own seed"):
+        offline_signal([*argv[:3], "--json", str(tmp_path / "b.json"), "--held-out-seed", "42"])
 
 
 def test_wandb_logger_writes_an_offline_run(data_dir, tmp_path):

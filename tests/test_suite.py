@@ -114,6 +114,54 @@ def test_suite_rows_baselines_once_per_scene_and_on_the_policy_device():
     assert again["mean_episode_length"] == rows[0]["mean_episode_length"]
 
 
+def test_a_row_store_is_taken_row_by_row_and_refuses_a_file_of_another_kind(
+    tmp_path, monkeypatch
+):
+    import json
+
+    import dipole_trl.evaluation.suite as suite
+    from dipole_trl.evaluation import RowStore, fingerprint
+
+    policy, untrained = _tiny(), _tiny()
+    cases = make_cases("close_box", "L0", splits=["iid"], masked=["none", "rgb"], trials=2)
+    still = torch.tensor([[0.0, -0.12, 1.1, 1, 0, 0, 0, 0.04, 0.04]]).expand(5, 9)
+    kw = dict(seed=3, baselines=["untrained", "blind"], untrained=untrained,
+              demonstrations=still, num_envs=2, progress=False, max_steps=6)  # fmt: skip
+    key = fingerprint(policy, untrained)
+    path = tmp_path / "eval_rows.json"
+    rows = run_suite(policy, cases, store=RowStore(path, fingerprint=key), **kw)
+    assert len(json.loads(path.read_text())["rows"]) == len(rows) == 4
+    # a store missing the rgb-masked row and the blind row: only those two are played
+    stored = json.loads(path.read_text())
+    stored["rows"] = {k: v for k, v in stored["rows"].items() if '"rgb"' not in k
+                      and '"blind"' not in k}  # fmt: skip
+    path.write_text(json.dumps(stored))
+    played, evaluate_rows, blind_rows = [], suite.evaluate, suite.blind_replay
+
+    def counted_evaluate(p, **k):
+        played.append(k.get("masked_modality", "untrained"))
+        return evaluate_rows(p, **k)
+
+    def counted_blind(d, **k):
+        played.append("blind")
+        return blind_rows(d, **k)
+
+    monkeypatch.setattr(suite, "evaluate", counted_evaluate)
+    monkeypatch.setattr(suite, "blind_replay", counted_blind)
+    again = run_suite(policy, cases, store=RowStore(path, fingerprint=key), **kw)
+    assert played == ["rgb", "blind"]
+    drop = ("seconds",)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in again] == [
+        {k: v for k, v in r.items() if k not in drop} for r in rows
+    ]
+    # another file at the store's path is refused by name, and left as it was
+    other = tmp_path / "results.json"
+    other.write_text(json.dumps({"format": "dipole_trl.results", "rows": []}))
+    with pytest.raises(ValueError, match="results.json: format is 'dipole_trl.results', expected 'dipole_trl.eval_rows'"):
+        RowStore(other, fingerprint=key)
+    assert json.loads(other.read_text())["format"] == "dipole_trl.results"
+
+
 def test_the_expert_baseline_succeeds_and_blind_replay_of_a_still_arm_does_not():
     cases = [EvalCase("close_box", "L0", split, trials=4) for split in ("iid", "ood")]
     still = torch.tensor([[0.0, -0.12, 1.1, 1, 0, 0, 0, 0.04, 0.04]]).expand(5, 9)

@@ -6,6 +6,7 @@ import json
 import statistics
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -681,7 +682,8 @@ def test_seeds_that_differ_in_more_than_the_seed_are_refused_by_name(
     if field == "n_obs_steps":  # a setting field: refused for the whole table, seeds or not
         assert "cannot be mixed in one table: 1 in" in message
     else:  # any other field of the config: refused where seeds are pooled
-        shown = "absent" if mine is None else json.dumps(mine)
+        # a field a file lacks (written before it existed) reads as its default
+        shown = "false" if mine is None else json.dumps(mine)
         assert f"config.policy.{field} is {shown} in {first} and {json.dumps(theirs)} in {other}" in (
             message
         )
@@ -728,3 +730,53 @@ def test_a_libero_task_reads_the_papers_row_of_its_task(tmp_path):
     assert row[-1] == f"DIPOLE {expected['dipole']:.2f} · PointCloud_DP3 {expected['pc_dp3']:.2f}"
     assert t.values[("libero/alphabet_soup", "blind")] == Rate(46, 100)
     assert t.rows[-1][-1] == "—"  # the paper's mean is over its own six tasks
+
+
+def test_a_committed_seed_pools_with_a_seed_the_job_writes_today(tmp_path):
+    # the committed seed-42 cell of pick_soup L1 was written before the validation fields
+    # and the per-model policy form existed, asked for precision "auto" (fp32 ran there),
+    # and kept 3 checkpoints; a seed the job writes today with the same flags, precision
+    # fp32 asked for and every checkpoint kept, pools with it
+    import dataclasses
+
+    from dipole_trl.results_schema import read_results, write_results
+    from dipole_trl.train.job import parse_config
+
+    root = Path(__file__).resolve().parents[1]
+    committed = root / "results/tabletop/v5/pick_soup_L1/dipole/pick_soup-L1/seed42/results.json"
+    old = read_results(committed)
+    assert "val_every" not in old["config"] and old["config"]["precision"] == "auto"
+    assert old["config"]["policy"]["vit_config"] is None  # the older flat form
+    flags = ["--preset", "quick", "--model", "dipole", "--task", "pick_soup", "--level", "L1",
+             "--eval-trials", "50", "--eval-baseline-trials", "20"]  # fmt: skip
+
+    def today(seed, *more):
+        cfg = parse_config([*flags, "--seed", str(seed), "--out", str(tmp_path / "o"), *more])
+        return {**dataclasses.asdict(cfg), "policy": cfg.policy.to_dict()}
+
+    def cell(root, seed, config, precision):
+        rows = [_suite_row("iid", "trained", 20), _suite_row("ood", "trained", 5)]
+        return write_results(
+            root / "dipole" / "pick_soup-L1" / f"seed{seed}" / "results.json", rows,
+            model="dipole", task="pick_soup", level="L1", seed=seed, preset="quick",
+            pretrained=None, config=config, train={"steps": 4800, "precision": precision},
+        )  # fmt: skip
+
+    cell(tmp_path / "a", 42, old["config"], old["train"]["precision"])
+    cell(tmp_path / "a", 43, today(43, "--precision", "fp32", "--keep-checkpoints", "0"), "fp32")
+    cells, _ = load_results(tmp_path / "a")
+    tables = {t.title.split(" (")[0].split(":")[0]: t for t in build_tables(cells)}
+    pooled = tables["Cross-task"].values[("pick_soup", "dipole")]
+    assert [(s, r.successes) for s, r in pooled.seeds] == [(42, 25), (43, 25)]
+    # what is learned still has to agree: another weight decay is refused by name
+    cell(tmp_path / "b", 42, old["config"], "fp32")
+    cell(tmp_path / "b", 43, today(43, "--precision", "fp32", "--weight-decay", "0.5"), "fp32")
+    cells, _ = load_results(tmp_path / "b")
+    with pytest.raises(ValueError, match=r"config\.weight_decay is 1e-06 in .* and 0\.5 in"):
+        build_tables(cells)
+    # and so does the precision that ran, whatever was asked for
+    cell(tmp_path / "c", 42, old["config"], "fp32")
+    cell(tmp_path / "c", 43, today(43), "bf16")
+    cells, _ = load_results(tmp_path / "c")
+    with pytest.raises(ValueError, match="train.precision"):
+        build_tables(cells)

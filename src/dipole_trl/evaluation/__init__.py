@@ -15,6 +15,8 @@
   (the robot runner's history and chunk execution; one policy call for the whole batch at
   each chunk boundary, finished sub-envs parked until it); masking; videos.
 * :func:`blind_replay`, :func:`mean_action_sequence` (``blind.py``) -- the blind baseline.
+* :class:`RowStore` (``row_store.py``) -- the rows finished so far, on disk: a stopped
+  evaluation resumes at the first row it lacks.
 * :func:`results_table`, :func:`plot_success` (``report.py``).
 
 ``docs/evaluation.md`` describes the protocol.
@@ -42,6 +44,7 @@ from dipole_trl.evaluation.batched_env import (
 )
 from dipole_trl.evaluation.report import plot_success, results_table
 from dipole_trl.evaluation.rollout import MaskedModality, evaluate
+from dipole_trl.evaluation.row_store import RowStore, fingerprint
 from dipole_trl.evaluation.suite import (
     BASELINES,
     EvalCase,
@@ -58,6 +61,8 @@ __all__ = [
     "EVAL_SEED",
     "EVAL_STREAM_OFFSET",
     "ExpertActor",
+    "RowStore",
+    "fingerprint",
     "HISTORY_CANDIDATES",
     "STEP_COUNT_KEY",
     "MaskedModality",

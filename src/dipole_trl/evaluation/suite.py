@@ -51,6 +51,7 @@ from dipole_trl.envs.observation import EXPERT_ACTION_KEY
 from dipole_trl.evaluation.blind import blind_replay
 from dipole_trl.evaluation.batched_env import EVAL_STREAM_OFFSET
 from dipole_trl.evaluation.rollout import evaluate
+from dipole_trl.evaluation.row_store import RowStore, row_key
 from dipole_trl.keys import ACTION_CHUNK_KEY
 
 __all__ = [
@@ -195,6 +196,7 @@ def run_suite(
     progress: bool = True,
     max_steps: int | None = None,
     baseline_trials: int | None = None,
+    store: RowStore | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluates ``policy`` on every case and the baselines once per scene; returns the rows.
 
@@ -215,6 +217,9 @@ def run_suite(
             of the same stream); ``None``: as many as the scene's cases. The untrained
             network costs as much per episode as the trained one and, on a task it cannot
             solve, plays every episode to the time limit: fewer trials make it cheap.
+        store: the rows finished so far (:class:`~dipole_trl.evaluation.row_store.RowStore`,
+            its fingerprint that of ``policy`` and ``untrained``): a row it holds is taken
+            from it, not played; each row played is added to it. ``None``: every row played.
 
     Returns:
         One row per case for the policy, then per scene one row per baseline (module
@@ -258,11 +263,16 @@ def run_suite(
             progress=progress,
             max_steps=max_steps,
         )
+        key = row_key("trained", case.scene, case.masked, case.trials, stream, num_envs, max_steps)
+        if (done := _stored(store, key)) is not None:
+            rows.append(done)
+            continue
         videos = video_dir if case.masked == "none" and num_videos else None
         result = evaluate(
             policy, masked_modality=case.masked, video_dir=videos, num_videos=num_videos, **common
         )
         rows.append(_row(result, policy="trained", model=model, stream=stream))
+        _keep(store, key, rows[-1])
     for (task, level, split, variant, options), trials in scenes.items():
         if baseline_trials is not None:
             trials = min(trials, baseline_trials)
@@ -284,6 +294,11 @@ def run_suite(
             max_steps=max_steps,
         )
         for baseline in baselines:
+            scene = (task, level, split, variant, options)
+            key = row_key(baseline, scene, None, trials, stream, num_envs, max_steps)
+            if (done := _stored(store, key)) is not None:
+                rows.append(done)
+                continue
             if baseline == "untrained":
                 result = evaluate(untrained, env_kwargs=_scene_kwargs(options), **common)
                 rows.append(_row(result, policy="untrained", model=model, stream=stream))
@@ -299,4 +314,18 @@ def run_suite(
                     **common,
                 )
                 rows.append(_row(result, policy="expert", model=None, stream=stream))
+            _keep(store, key, rows[-1])
     return rows
+
+
+def _stored(store: RowStore | None, key: str) -> dict | None:
+    """The row ``store`` holds under ``key`` (said on stdout), or ``None``."""
+    row = None if store is None else store.get(key)
+    if row is not None:
+        print(f"evaluation: row {key} taken from {store.path.name}", flush=True)
+    return row
+
+
+def _keep(store: RowStore | None, key: str, row: dict) -> None:
+    if store is not None:
+        store.put(key, row)

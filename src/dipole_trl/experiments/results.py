@@ -28,7 +28,10 @@ from dipole_trl.results_schema import (
     read_run_results,
 )
 
-__all__ = ["SEED_FREE_FIELDS", "load_results", "check_consistent", "check_seeds_alike"]
+__all__ = [
+    "SEED_FREE_FIELDS",
+    "RECORD_ONLY_FIELDS",
+    "load_results", "check_consistent", "check_seeds_alike"]
 
 #: The fields of a run's stored ``config`` that may differ between the seeds pooled into
 #: one row: the seed itself, where the run wrote (``out``) and found its demonstrations
@@ -37,6 +40,11 @@ __all__ = ["SEED_FREE_FIELDS", "load_results", "check_consistent", "check_seeds_
 #: for every cell, as ``train.precision``) and the episodes its seed's demonstrations gave
 #: (``episode_plan``). Every other field, nested ones by their dotted name, must agree.
 SEED_FREE_FIELDS = ("seed", "out", "data_dir", "resume", "overwrite", "runtime", "episode_plan")
+
+#: The fields of a stored ``config`` that say how the run was carried out and change
+#: nothing it learned or played: how many checkpoints it kept, how often and where it
+#: logged, how many videos it recorded. Seeds that differ only in these pool too.
+RECORD_ONLY_FIELDS = ("keep_checkpoints", "log_every", "logger", "wandb_online", "num_videos")
 
 logger = logging.getLogger(__name__)
 
@@ -129,12 +137,13 @@ def check_consistent(cells: Sequence[RunResults]) -> None:
 
 
 def _flat(config: Any, prefix: str = "config.") -> dict[str, str]:
-    """``{dotted field: JSON spelling}`` of a stored config, :data:`SEED_FREE_FIELDS` left out."""
+    """``{dotted field: JSON spelling}`` of a stored config, :data:`SEED_FREE_FIELDS` and
+    :data:`RECORD_ONLY_FIELDS` left out."""
     if not isinstance(config, dict):
         return {} if config is None else {prefix.rstrip("."): json.dumps(config)}
     out: dict[str, str] = {}
     for key, value in config.items():
-        if prefix == "config." and key in SEED_FREE_FIELDS:
+        if prefix == "config." and key in SEED_FREE_FIELDS + RECORD_ONLY_FIELDS:
             continue
         if isinstance(value, dict):
             out |= _flat(value, f"{prefix}{key}.")
@@ -143,11 +152,43 @@ def _flat(config: Any, prefix: str = "config.") -> dict[str, str]:
     return out
 
 
+def _as_written_today(config: Any) -> Any:
+    """A stored run ``config`` in today's form, so that files written before a field
+    existed compare with new ones: a :class:`~dipole_trl.configs.run.TrainConfig` field
+    the file lacks reads as its default (a field is only ever added with the default that
+    keeps the earlier behaviour), and the policy reads through
+    :meth:`~dipole_trl.configs.policy.PolicyConfig.from_dict` (the older flat form's
+    ``None`` options dropped, absent options at the model's defaults). A policy of a model
+    this process does not register stays as stored."""
+    if not isinstance(config, dict):
+        return config
+    from dataclasses import MISSING, fields
+
+    from dipole_trl.configs.errors import ConfigError
+    from dipole_trl.configs.policy import PolicyConfig
+    from dipole_trl.configs.run import TrainConfig
+
+    today = dict(config)
+    for f in fields(TrainConfig):
+        if f.name not in today and f.name != "policy" and f.default is not MISSING:
+            today[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
+    stored = today.get("policy")
+    if isinstance(stored, dict):
+        try:
+            today["policy"] = PolicyConfig.from_dict(stored).to_dict()
+        except ConfigError:  # a model this process does not register: compared as stored
+            today["policy"] = stored
+    return today
+
+
 def check_seeds_alike(cells: Sequence[RunResults]) -> None:
     """Refuses to pool the seeds of one setting (model, pretrained, task, layout, level)
-    whose stored ``config`` differs in anything but :data:`SEED_FREE_FIELDS`; names the
-    field, its values and the two files. A field one file records and the other does not
-    is a difference too.
+    whose stored ``config`` differs in anything but :data:`SEED_FREE_FIELDS` and
+    :data:`RECORD_ONLY_FIELDS`; names the field, its values and the two files.
+
+    Files written before a field existed read it at its default (``_as_written_today``).
+    The ``precision`` asked for is compared as the precision that ran (``train.precision``,
+    where both files record it): ``"auto"`` is fp32 on one CPU and bf16 on another.
 
     Raises:
         ValueError: the first differing field, in name order, of the first such pair.
@@ -175,9 +216,12 @@ def check_seeds_alike(cells: Sequence[RunResults]) -> None:
         if len(group) < 2:
             continue
         group = sorted(group, key=lambda c: c.seed)
-        first = _flat(read_results(group[0].path).get("config"))
+        first = _flat(_as_written_today(read_results(group[0].path).get("config")))
         for other in group[1:]:
-            theirs = _flat(read_results(other.path).get("config"))
+            theirs = _flat(_as_written_today(read_results(other.path).get("config")))
+            if group[0].precision is not None and other.precision is not None:
+                first["config.precision"] = json.dumps(group[0].precision)
+                theirs["config.precision"] = json.dumps(other.precision)
             for name in sorted(first.keys() | theirs.keys()):
                 if first.get(name) != theirs.get(name):
                     mine, its = first.get(name, "absent"), theirs.get(name, "absent")

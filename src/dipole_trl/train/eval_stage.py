@@ -14,7 +14,14 @@ from dipole_trl.checkpoint import build_policy
 from dipole_trl.configs.policy import PolicyConfig
 from dipole_trl.configs.run import TrainConfig
 from dipole_trl.data import DemonstrationBuffer
-from dipole_trl.evaluation import make_cases, plot_success, results_table, run_suite
+from dipole_trl.evaluation import (
+    RowStore,
+    fingerprint,
+    make_cases,
+    plot_success,
+    results_table,
+    run_suite,
+)
 from dipole_trl.modules.baselines import pretrained_from
 from dipole_trl.optim import EMA
 from dipole_trl.results_schema import read_results, write_results
@@ -23,7 +30,10 @@ from dipole_trl.train.job import Run
 from dipole_trl.train.run_data import dataset_layout, simulator_of
 from dipole_trl.train.validation import ValidationLog, plot_validation
 
-__all__ = ["evaluate"]
+__all__ = ["EVAL_ROWS_FILE", "evaluate"]
+
+#: the rows of an evaluation in progress, in the run's ``--out``
+EVAL_ROWS_FILE = "eval_rows.json"
 
 
 def evaluate(
@@ -51,6 +61,12 @@ def evaluate(
     untrained network of the same config and normalization, blind replay of ``buffer``'s
     demonstrations) on the same episodes (the seed rule of
     :mod:`dipole_trl.evaluation.suite`); with ``cfg.eval_raw`` the raw weights too.
+
+    Each row is kept in ``eval_rows.json`` as it finishes
+    (:class:`~dipole_trl.evaluation.row_store.RowStore`, fingerprinted by the weights
+    evaluated and the demonstrations replayed): a run stopped during its evaluation and
+    resumed plays only the rows it lacks. The file is removed once ``results.json`` is
+    written.
     """
     held_out = validation.summary() if validation is not None else None
     if held_out is not None and held_out["history"]:
@@ -107,6 +123,11 @@ def evaluate(
             if evaluated is not None:
                 evaluated.compile_sampler(mode=compile_mode)
     suite = dict(seed=scene.seed, num_envs=cfg.eval_envs, parallel=cfg.eval_parallel)
+    demos = {k: getattr(cfg, k) for k in ("data_dir", "dataset", "num_demos", "seed", "task")}
+    store = RowStore(
+        run.out / EVAL_ROWS_FILE,
+        fingerprint=fingerprint(ema.module, untrained, policy if cfg.eval_raw else None, demos),
+    )
     rows = run_suite(
         ema.module.eval(),
         cases,
@@ -116,6 +137,7 @@ def evaluate(
         video_dir=run.out / "videos",
         num_videos=cfg.num_videos,
         baseline_trials=cfg.eval_baseline_trials or None,
+        store=store,
         **suite,
     )
     if cfg.eval_raw:
@@ -123,6 +145,7 @@ def evaluate(
             policy.eval(),
             make_cases(scene, splits=cfg.eval_splits, trials=cfg.eval_trials),
             progress=False,
+            store=RowStore(run.out / f"raw_{EVAL_ROWS_FILE}", fingerprint=store.fingerprint),
             **suite,
         )
         rows += [{**r, "policy": "trained_raw"} for r in raw]
@@ -141,6 +164,8 @@ def evaluate(
         **({"dataset": cfg.dataset} if cfg.dataset else {}),
         validation=held_out,
     )
+    for name in (EVAL_ROWS_FILE, f"raw_{EVAL_ROWS_FILE}"):  # results.json holds them now
+        (run.out / name).unlink(missing_ok=True)
     table = results_table(rows)
     title = f"# {policy_cfg.model} on {cfg.task} {cfg.level}"
     write_text_atomic(run.out / "results.md", f"{title}\n\n{table}\n")

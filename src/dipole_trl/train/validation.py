@@ -82,6 +82,8 @@ class OfflineValidation:
         masked: the maskings evaluated (default :func:`masked_modalities`).
         seed: the fixed seed of the noise, the diffusion steps and the sampler.
         device: where the windows are kept and the policy runs.
+        sample: also the sampled chunk's error (``action_mse``); ``False``: the denoising
+            loss only (a sampled chunk costs the sampler's every step).
 
     Raises:
         ValueError: ``episodes`` is empty, or none of them gives a window.
@@ -98,6 +100,7 @@ class OfflineValidation:
         masked: Sequence[str] | None = None,
         seed: int = 0,
         device: str | torch.device = "cpu",
+        sample: bool = True,
     ) -> None:
         if not episodes:
             raise ValueError("OfflineValidation: no held-out episode to validate on")
@@ -124,11 +127,13 @@ class OfflineValidation:
         self.batch_size = int(batch_size)
         self.masked = tuple(masked_modalities(policy_cfg) if masked is None else masked)
         self.seed = int(seed)
+        self.sample = bool(sample)
 
     @property
     def names(self) -> list[str]:
         """The figures :meth:`__call__` returns, in order."""
-        return [f"{f}{_suffix(m)}" for m in self.masked for f in ("loss", "action_mse")]
+        figures = ("loss", "action_mse") if self.sample else ("loss",)
+        return [f"{f}{_suffix(m)}" for m in self.masked for f in figures]
 
     @torch.no_grad()
     def __call__(self, policy) -> dict[str, float]:
@@ -157,16 +162,18 @@ class OfflineValidation:
             n = chunk.batch_size[0]
             loss_sum += float(loss_module(chunk)["loss_diffusion"]) * n
             weight += n
+            if not self.sample:
+                continue
             cond = policy.encode(chunk).reshape(n, policy.global_cond_dim)
             pred = policy.unnormalize_action(policy.sample(cond, generator=generator))
             target = chunk.get(ACTION_KEY).to(pred.dtype)
             keep = (~chunk.get(ACTION_PAD_KEY)).unsqueeze(-1).expand_as(pred)
             sq_sum += float((pred - target).pow(2)[keep].sum())
             valid += int(keep.sum())
-        return {
-            f"loss{suffix}": loss_sum / max(weight, 1),
-            f"action_mse{suffix}": sq_sum / max(valid, 1),
-        }
+        figures = {f"loss{suffix}": loss_sum / max(weight, 1)}
+        if self.sample:
+            figures[f"action_mse{suffix}"] = sq_sum / max(valid, 1)
+        return figures
 
 
 def plot_validation(history: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> str:
