@@ -360,17 +360,19 @@ def test_evaluation_actions_are_those_pinned_before_the_episode_executor():
 
 
 @pytest.mark.parametrize(
-    ("name", "successes", "length"), [("dipole", 2, 67.8), ("pc_dp3", 1, 76.8)]
+    ("name", "counted"),
+    [("dipole", {(2, 67.8), (3, 67.2)}), ("pc_dp3", {(1, 76.8)})],
 )
-def test_evaluation_successes_are_those_pinned_before_the_episode_executor(name, successes, length):
+def test_evaluation_successes_are_those_pinned_before_the_episode_executor(name, counted):
     # whole episodes of two untrained smoke-sized policies (13-18 s each on 2 cores), as
     # the lockstep loop counted them before EpisodeExecutor: episodes that end at a
     # success inside a chunk, parked sub-envs, restarts at boundaries. An untrained
-    # policy's thrashing is chaotic, so the physics' version shows: on MuJoCo 4.0.1-4.2.0
-    # dipole counted (3, 66.4), on 3.17.0 (the project's MuJoCo since the LIBERO suite)
-    # (2, 67.8); pc_dp3 counts (1, 76.8) on both
+    # policy's thrashing is chaotic, so the float rounding of the CPU's kernels shows in
+    # dipole's count: on MuJoCo 3.17.0 it counted (2, 67.8) on CPUs with AVX-512 and
+    # (3, 67.2) on an AVX2-only AMD EPYC (on MuJoCo 4.x: (3, 66.4)); pc_dp3 counts
+    # (1, 76.8) on all of them
     result, _ = _recorded_evaluation(name, num_trials=5, num_envs=2)
-    assert (result["successes"], result["mean_episode_length"]) == (successes, length)
+    assert (result["successes"], result["mean_episode_length"]) in counted
 
 
 def test_ending_at_success_counts_what_playing_to_the_limit_counts():
